@@ -1,0 +1,17 @@
+# FTSMC baseline, eq (51)-(52) of Zhou et al. 2023 (after Wang et al. 2020), corrected (math.md §5).
+exo_controller:
+  ros__parameters:
+    controller_type: ftsmc
+    joint_names: [hip_flexion_r, knee_flexion_r]
+    dt: 0.001
+    model:
+      discretization: euler
+      height: 1.814
+      mass: 72.6
+    ftsmc:
+      c1: [15.0, 10.0]
+      c2: [0.05, 0.05]
+      alpha: 0.5
+      eps_c: [0.01, 0.01]
+      q_c: 50.0                    # not given in the paper (README)
+      literal_eq51: false          # true: eq (51) as printed (its s-dynamics diverge)

@@ -1,0 +1,77 @@
+"""The controller's parameters, in one table, and the law and nominal model built from them.
+
+Defaults are the paper's section 3.4; the values the paper leaves open (GL memory L, the
+baselines' q_c) have documented defaults (README, "Choices the paper leaves open")."""
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+from exo_afoftsmc.param_spec import ParamSpec, resolve
+from exo_afoftsmc.sliding_mode import (CONTROLLER_TYPES, AfoftsmcConfig, ControlLaw, CsmcConfig,
+                                       FtsmcConfig, LawConfigs, make_law)
+from exo_plant_sim.config import JOINT_NAMES, LEG_PARAMS, leg_params
+from exo_plant_sim.dynamics import DISCRETIZATIONS, DiscreteModel, DiscreteModelConfig
+
+_MODEL = [ParamSpec("model." + s.name.split(".", 1)[1], s.default,
+                    "nominal model: " + s.description, s.low, s.high) for s in LEG_PARAMS]
+
+CONTROLLER_PARAMS = [
+    ParamSpec("controller_type", "afoftsmc", "control law", choices=CONTROLLER_TYPES),
+    ParamSpec("joint_names", list(JOINT_NAMES), "joint names (hip, knee), matched by name"),
+    ParamSpec("dt", 0.001, "control period T [s]", 1e-5, 0.1),
+    ParamSpec("model.discretization", "euler", "nominal discrete model (math.md §2)",
+              choices=DISCRETIZATIONS),
+    *_MODEL,
+    ParamSpec("afoftsmc.c1", [15.0, 10.0], "linear surface gain c1 (eq 15)"),
+    ParamSpec("afoftsmc.c2", [100.0, 100.0], "fractional surface gain c2 (eq 15)"),
+    ParamSpec("afoftsmc.lambda", -1.7, "GL order λ (< 0: fractional integral)", -5.0, 5.0),
+    ParamSpec("afoftsmc.beta_q", 3, "β = beta_q / beta_p, both odd, p > q > 0", 1, 99),
+    ParamSpec("afoftsmc.beta_p", 5, "β = beta_q / beta_p, both odd, p > q > 0", 1, 99),
+    ParamSpec("afoftsmc.epsilon", 500.0, "ε of the adaptive gain P (eq 19)", 1e-9, 1e9),
+    ParamSpec("afoftsmc.m", 2.0, "m of the adaptive gain P (eq 19)", 1e-9, 100.0),
+    ParamSpec("afoftsmc.delta", 160.0, "δ of Φ = δ|s| (eq 19)", 1e-9, 1e9),
+    ParamSpec("afoftsmc.sigma", [0.6, 0.6], "σ of Q = 1 − σT (eq 19)"),
+    ParamSpec("afoftsmc.alpha", 0.5, "α of the reaching law, 0 < α < 1 (eq 19)", 0.0, 1.0),
+    ParamSpec("afoftsmc.memory", 100, "GL memory L in steps (not given in the paper)", 1, 1_000_000),
+    ParamSpec("afoftsmc.predict_fractional", False,
+              "use D^λ at k+1 (predicted e1(k+1)) in u_eq instead of the paper's D^λ(k) (eq 18)"),
+    ParamSpec("csmc.c", [15.0, 10.0], "surface gain c (eq 50)"),
+    ParamSpec("csmc.eps_c", [0.01, 0.01], "switching gain ε_c (eq 49)"),
+    ParamSpec("csmc.q_c", 50.0, "Gao reaching-law rate q_c, 0 < 1 − q_c T < 1 (not given)", 0.0, 1e6),
+    ParamSpec("ftsmc.c1", [15.0, 10.0], "linear surface gain c_fc1 (eq 52)"),
+    ParamSpec("ftsmc.c2", [0.05, 0.05], "terminal surface gain c_fc2 (eq 52)"),
+    ParamSpec("ftsmc.alpha", 0.5, "terminal power α (eq 52)", 0.0, 1.0),
+    ParamSpec("ftsmc.eps_c", [0.01, 0.01], "switching gain ε_c (eq 51)"),
+    ParamSpec("ftsmc.q_c", 50.0, "Gao reaching-law rate q_c (not given)", 0.0, 1e6),
+    ParamSpec("ftsmc.literal_eq51", False, "use eq (51) as printed (unstable) instead of the corrected form"),
+]
+
+
+def law_configs(p: Mapping[str, Any]) -> LawConfigs:
+    dt = p["dt"]
+    return LawConfigs(
+        afoftsmc=AfoftsmcConfig(
+            c1=tuple(p["afoftsmc.c1"]), c2=tuple(p["afoftsmc.c2"]), lam=p["afoftsmc.lambda"],
+            beta_q=p["afoftsmc.beta_q"], beta_p=p["afoftsmc.beta_p"],
+            epsilon=p["afoftsmc.epsilon"], m=p["afoftsmc.m"], delta=p["afoftsmc.delta"],
+            sigma=tuple(p["afoftsmc.sigma"]), alpha=p["afoftsmc.alpha"],
+            memory=p["afoftsmc.memory"], predict_fractional=p["afoftsmc.predict_fractional"],
+            dt=dt),
+        csmc=CsmcConfig(c=tuple(p["csmc.c"]), eps_c=tuple(p["csmc.eps_c"]), q_c=p["csmc.q_c"], dt=dt),
+        ftsmc=FtsmcConfig(c1=tuple(p["ftsmc.c1"]), c2=tuple(p["ftsmc.c2"]), alpha=p["ftsmc.alpha"],
+                          eps_c=tuple(p["ftsmc.eps_c"]), q_c=p["ftsmc.q_c"],
+                          literal_eq51=p["ftsmc.literal_eq51"], dt=dt))
+
+
+def nominal_model(p: Mapping[str, Any]) -> DiscreteModel:
+    legs = {"leg." + k.split(".", 1)[1]: v for k, v in p.items() if k.startswith("model.")}
+    params = leg_params({**legs})
+    return DiscreteModel(DiscreteModelConfig(dt=p["dt"], method=p["model.discretization"],
+                                             params=params))
+
+
+def build_law(overrides: Mapping[str, Any] | None = None) -> ControlLaw:
+    """The law named by ``controller_type`` with its nominal model, from controller parameters."""
+    p = resolve(CONTROLLER_PARAMS, overrides)
+    configs = law_configs(p)
+    return make_law(p["controller_type"], nominal_model(p), configs)

@@ -1,0 +1,77 @@
+"""The plant simulator's parameters, in one table, and the configs built from them."""
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+from exo_afoftsmc.errors import InputError
+from exo_afoftsmc.param_spec import ParamSpec, resolve
+from exo_plant_sim.disturbance import DISTURBANCE_KINDS, DisturbanceConfig
+from exo_plant_sim.dynamics import LegParams
+from exo_plant_sim.plant import PlantConfig
+
+JOINT_NAMES = ["hip_flexion_r", "knee_flexion_r"]
+
+LEG_PARAMS = [
+    ParamSpec("leg.height", 1.814, "subject height for Winter's segment tables [m]", 0.5, 2.5),
+    ParamSpec("leg.mass", 72.6, "subject body mass [kg]", 10.0, 250.0),
+    ParamSpec("leg.exo_thigh_mass", 0.0, "exoskeleton thigh link mass, uniform rod [kg]", 0.0, 50.0),
+    ParamSpec("leg.exo_shank_mass", 0.0, "exoskeleton shank link mass, uniform rod [kg]", 0.0, 50.0),
+]
+
+PLANT_PARAMS = LEG_PARAMS + [
+    ParamSpec("joint_names", list(JOINT_NAMES), "joint names (hip, knee), matched by name"),
+    ParamSpec("dt", 0.001, "control period T [s]", 1e-5, 0.1),
+    ParamSpec("substeps", 10, "RK4 sub-steps per period", 1, 1000),
+    ParamSpec("duration", 3.0, "simulated seconds to run, then stop and exit 0", 0.001, 1e6),
+    ParamSpec("mass_scale", 1.0, "plant masses / nominal (model mismatch)", 0.1, 10.0),
+    ParamSpec("inertia_scale", 1.0, "plant COM inertias / nominal", 0.1, 10.0),
+    ParamSpec("com_scale", 1.0, "plant COM distances / nominal", 0.1, 2.0),
+    ParamSpec("damping", [0.0, 0.0], "unmodelled joint viscous damping [N·m·s/rad]"),
+    ParamSpec("stiffness", [0.0, 0.0], "unmodelled passive joint stiffness [N·m/rad]"),
+    ParamSpec("torque_limit", [math.inf, math.inf], "actuator saturation [N·m] (.inf = none)"),
+    ParamSpec("joint_lower", [-0.70, -0.10], "hard stops, lower [rad]"),
+    ParamSpec("joint_upper", [2.10, 2.40], "hard stops, upper [rad]"),
+    ParamSpec("disturbance", "sin_k", "τ_d: sin_k (paper eq 53, k = step) | sin_t | constant | none",
+              choices=DISTURBANCE_KINDS),
+    ParamSpec("disturbance_amplitude", [5.0, -5.0], "τ_d amplitude per joint [N·m]"),
+    ParamSpec("disturbance_omega", 1.0, "τ_d angular frequency for sin_t [rad/s]", 1e-6, 1e5),
+    ParamSpec("start_on_reference", True,
+              "start at the reference's first point (+ initial_offset) instead of initial_position"),
+    ParamSpec("initial_offset", [0.0, 0.0], "added to the initial joint angles [rad]"),
+    ParamSpec("initial_position", [0.0, 0.0], "initial joint angles if not start_on_reference [rad]"),
+    ParamSpec("initial_velocity", [0.0, 0.0], "initial joint velocities if not start_on_reference [rad/s]"),
+]
+
+
+def leg_params(p: Mapping[str, Any]) -> LegParams:
+    return LegParams.anthropometric(p["leg.height"], p["leg.mass"],
+                                    p["leg.exo_thigh_mass"], p["leg.exo_shank_mass"])
+
+
+def plant_config(overrides: Mapping[str, Any] | None = None) -> PlantConfig:
+    """PlantConfig from plant parameters (defaults + overrides, unknown names refused)."""
+    p = resolve(PLANT_PARAMS, overrides)
+    truth = leg_params(p).scaled(p["mass_scale"], p["inertia_scale"], p["com_scale"])
+    truth = LegParams(**{**truth.__dict__, "damping": tuple(p["damping"]),
+                         "stiffness": tuple(p["stiffness"])})
+    return PlantConfig(params=truth, dt=p["dt"], substeps=p["substeps"],
+                       torque_limit=tuple(p["torque_limit"]),
+                       joint_lower=tuple(p["joint_lower"]), joint_upper=tuple(p["joint_upper"]),
+                       disturbance=DisturbanceConfig(p["disturbance"],
+                                                     tuple(p["disturbance_amplitude"]),
+                                                     p["disturbance_omega"]))
+
+
+def initial_state(overrides: Mapping[str, Any] | None, reference_x0: np.ndarray | None) -> np.ndarray:
+    """x(0): the reference's first state plus ``initial_offset``, or the explicit one."""
+    p = resolve(PLANT_PARAMS, overrides)
+    if p["start_on_reference"]:
+        if reference_x0 is None:
+            raise InputError("initial_state", "start_on_reference needs the reference's first state")
+        x0 = np.array(reference_x0, dtype=float)
+        x0[:2] += p["initial_offset"]
+        return x0
+    return np.array(p["initial_position"] + p["initial_velocity"], dtype=float)
