@@ -1,0 +1,597 @@
+"""Periodic hip/knee gait reference from measured joint angles (pure numpy).
+
+A gait cycle is fitted with a least-squares Fourier series per joint, which makes the reference
+smooth, exactly periodic and gives analytic velocity and acceleration. Joint order is (hip, knee);
+hip flexion is positive with the thigh forward, knee flexion is positive, 0 = straight knee.
+
+Builtin source
+    ``exo_reference/data/subject01_walk1_right.csv`` (OpenSim example subject01, right leg, 60 Hz;
+    see ``data/README.md``). The fit covers the two complete right-leg cycles that start at the
+    right heel strike at :data:`BUILTIN_HEEL_STRIKE` = 0.6183 s (from the force plates). The
+    builtin period :data:`BUILTIN_PERIOD` = 1.2289 s is the mean of those two cycles: heel strike
+    0.6183 s to the kinematically estimated third heel strike ≈ 3.076 s, divided by two. The first
+    cycle alone lasts 1.235 s by the force plates, the second ≈ 1.22 s. Phase 0 is right heel strike.
+
+User files (:func:`load_joint_angles`)
+    * OpenSim ``.mot`` / ``.sto``: header lines up to ``endheader``; ``inDegrees=yes|no`` is
+      honoured; then a tab-separated row of column labels and whitespace-separated numbers.
+      The time column is ``time``.
+    * ``.csv``: one header row, comma (or tab / semicolon) separated; the time column is one of
+      ``time``, ``time_s``, ``t`` (any case), in seconds.
+    * Angle columns, when not given: the hip is the column whose name starts with ``hip_flexion``,
+      the knee the one starting with ``knee_flexion`` or ``knee_angle`` (any case). If several
+      match, the right-side one (a ``r`` or ``right`` token in the name, e.g. ``hip_flexion_r``)
+      is taken; otherwise the choice is reported as ambiguous.
+    * Sign: a column named ``knee_angle*`` is OpenSim's Gait2392 knee coordinate, whose flexion is
+      negative; it is negated (:func:`flexion_sign`, the only place this mapping is made). Every
+      other column is taken as already flexion-positive.
+    * Units, per column: a name ending in ``_rad`` / ``_deg`` declares its unit, else the OpenSim
+      header's ``inDegrees`` does. ``angle_unit="rad"|"deg"`` sets the unit of undeclared columns
+      and must agree with a declared one (a conflict is an :class:`InputError`). With
+      ``angle_unit="auto"`` and no declaration, the values are degrees if the largest magnitude
+      of the undeclared angle columns exceeds pi (no hip or knee angle in gait exceeds pi rad,
+      and a walking trajectory in degrees always has some value above 3.14 deg), else radians.
+
+Period of a user file
+    With ``period=None`` it is estimated by :func:`estimate_period`: the first dominant peak of the
+    normalised autocorrelation of the hip angle (resampled on a uniform grid) with parabolic
+    sub-sample interpolation, refined by choosing the period whose periodic Fourier series fits
+    the whole record best (grid search over +-2 samples, then a parabola through the best three
+    points). This needs about 1.5 cycles of data or more. The fit then uses the largest whole
+    number of cycles that the record holds, starting at its first sample (phase 0 = first sample).
+
+Scaling and ramp-in
+    * ``cadence_scale`` c: the effective period is ``period / c``, so q_c(t) = q(c t), dq scales
+      by c and ddq by c^2.
+    * ``rom_scale`` r: q = mean + r (q_fit - mean), with the mean taken over the cycle, i.e. the
+      constant Fourier term; dq and ddq scale by r.
+    * ``ramp_time`` Tr > 0: q = s(t) q_gait(t) with the quintic smoothstep
+      s(u) = 10u^3 - 15u^4 + 6u^5, u = clip(t / Tr, 0, 1); q = dq = ddq = 0 for t <= 0 and the
+      plain gait for t >= Tr. dq and ddq follow by the product rule.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from exo_afoftsmc import validation
+from exo_afoftsmc.errors import InputError, ParameterError
+
+DATA_DIR: Path = Path(__file__).resolve().parent / "data"
+BUILTIN_CSV: Path = DATA_DIR / "subject01_walk1_right.csv"
+BUILTIN_HEEL_STRIKE: float = 0.6183
+BUILTIN_PERIOD: float = 1.2289
+
+ANGLE_UNITS: tuple[str, ...] = ("auto", "rad", "deg")
+TIME_COLUMNS: tuple[str, ...] = ("time", "time_s", "t")
+HIP_PREFIXES: tuple[str, ...] = ("hip_flexion",)
+KNEE_PREFIXES: tuple[str, ...] = ("knee_flexion", "knee_angle")
+OPENSIM_KNEE_PREFIX: str = "knee_angle"
+MIN_SAMPLES: int = 8
+DEGREE_THRESHOLD: float = math.pi
+
+_TWO_PI = 2.0 * math.pi
+_EVAL_CHUNK = 65536
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class RefSample:
+    """Reference at step k and k+1: what a discrete control law needs (x_d(k), x_d(k+1)).
+
+    ``q``, ``dq``, ``ddq`` are (2,) arrays [rad, rad/s, rad/s^2] at time ``t``;
+    ``q_next``, ``dq_next`` the position and velocity one control period later.
+    """
+
+    t: float
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    q_next: np.ndarray
+    dq_next: np.ndarray
+
+    @property
+    def x_d(self) -> np.ndarray:
+        """State reference [q, dq] at t, shape (4,)."""
+        return np.concatenate((self.q, self.dq))
+
+    @property
+    def x_d_next(self) -> np.ndarray:
+        """State reference [q_next, dq_next] at t + dt, shape (4,)."""
+        return np.concatenate((self.q_next, self.dq_next))
+
+
+@dataclass(frozen=True)
+class GaitConfig:
+    """Where the gait comes from and how it is shaped in time and amplitude.
+
+    ``source`` is ``"builtin"`` (shipped subject01 right leg) or a path to a .mot/.sto/.csv file.
+    ``period`` is the gait-cycle period of the source data [s]; None takes the builtin value or
+    estimates it from a user file. ``phase`` in [0, 1) is the gait-cycle phase at t = 0.
+    ``dt`` is the control period used for the k+1 values of :class:`RefSample`.
+    """
+
+    source: str = "builtin"
+    hip_column: str | None = None
+    knee_column: str | None = None
+    angle_unit: str = "auto"
+    period: float | None = None
+    harmonics: int = 10
+    cadence_scale: float = 1.0
+    rom_scale: float = 1.0
+    ramp_time: float = 0.0
+    phase: float = 0.0
+    dt: float = 0.001
+
+    def __post_init__(self) -> None:
+        source = os.fspath(self.source) if isinstance(self.source, os.PathLike) else self.source
+        if not isinstance(source, str) or not source.strip():
+            raise ParameterError("source", '"builtin" or a path to a .mot/.sto/.csv file', self.source)
+        object.__setattr__(self, "source", source)
+        for name in ("hip_column", "knee_column"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, str) or not value.strip()):
+                raise ParameterError(name, "None (auto-detect) or a column name", value)
+        validation.one_of("angle_unit", self.angle_unit, ANGLE_UNITS)
+        if self.period is not None:
+            object.__setattr__(self, "period", validation.positive("period", self.period))
+        object.__setattr__(self, "harmonics", validation.positive_int("harmonics", self.harmonics))
+        object.__setattr__(self, "cadence_scale", validation.positive("cadence_scale", self.cadence_scale))
+        object.__setattr__(self, "rom_scale", validation.positive("rom_scale", self.rom_scale))
+        object.__setattr__(self, "ramp_time", validation.non_negative("ramp_time", self.ramp_time))
+        phase = validation.finite("phase", self.phase)
+        if not 0.0 <= phase < 1.0:
+            raise ParameterError("phase", "0 <= phase < 1", self.phase)
+        object.__setattr__(self, "phase", phase)
+        object.__setattr__(self, "dt", validation.positive("dt", self.dt))
+
+    @property
+    def is_builtin(self) -> bool:
+        """True when the shipped subject01 right-leg data are used."""
+        return self.source == "builtin"
+
+
+@dataclass(frozen=True)
+class _Table:
+    columns: list[str]
+    rows: list[tuple[int, list[str]]]
+    header_unit: str | None
+
+
+@dataclass(frozen=True)
+class JointAngleData:
+    """Joint angles read from a file: times (N,), angles (N, 2) [rad] and what was read."""
+
+    t: np.ndarray
+    angles: np.ndarray
+    columns: tuple[str, str]
+    units: tuple[str, str]
+
+
+def _strip_unit(name: str) -> tuple[str, str | None]:
+    low = name.lower()
+    for suffix, unit in (("_rad", "rad"), ("_deg", "deg")):
+        if low.endswith(suffix):
+            return low[: -len(suffix)], unit
+    return low, None
+
+
+def flexion_sign(column: str) -> float:
+    """Factor that maps a column to our flexion-positive convention.
+
+    OpenSim's Gait2392 ``knee_angle_r/l`` is negative in flexion (range -120 deg ... +10 deg), so
+    a column named ``knee_angle*`` is negated; every other column is kept as it is.
+    """
+    base, _ = _strip_unit(column)
+    return -1.0 if base.startswith(OPENSIM_KNEE_PREFIX) else 1.0
+
+
+def _is_right_side(column: str) -> bool:
+    base, _ = _strip_unit(column)
+    tokens = base.replace("-", "_").replace(" ", "_").split("_")
+    return "r" in tokens or "right" in tokens
+
+
+def _read_opensim(path: Path, lines: list[str]) -> _Table:
+    end = next((i for i, line in enumerate(lines) if line.strip().lower() == "endheader"), None)
+    if end is None:
+        raise InputError(str(path), "OpenSim file without an 'endheader' line")
+    header_unit = None
+    for line in lines[:end]:
+        key, sep, value = line.partition("=")
+        if sep and key.strip().lower() == "indegrees":
+            flag = value.strip().lower()
+            if flag not in ("yes", "no"):
+                raise InputError(str(path), f"header 'inDegrees={value.strip()}' is neither yes nor no")
+            header_unit = "deg" if flag == "yes" else "rad"
+    label_idx = next((i for i in range(end + 1, len(lines)) if lines[i].strip()), None)
+    if label_idx is None:
+        raise InputError(str(path), "no column labels after 'endheader'")
+    label_line = lines[label_idx].strip()
+    columns = [c.strip() for c in label_line.split("\t")] if "\t" in label_line else label_line.split()
+    rows = [(i + 1, line.split()) for i, line in enumerate(lines[label_idx + 1 :], start=label_idx + 1) if line.strip()]
+    return _Table(columns, rows, header_unit)
+
+
+def _read_csv(path: Path, lines: list[str]) -> _Table:
+    header_idx = next((i for i, line in enumerate(lines) if line.strip() and not line.lstrip().startswith("#")), None)
+    if header_idx is None:
+        raise InputError(str(path), "empty file: no header row")
+    header = lines[header_idx]
+    delimiter = next((d for d in (",", "\t", ";") if d in header), None)
+
+    def split(line: str) -> list[str]:
+        parts = line.split(delimiter) if delimiter else line.split()
+        return [p.strip().strip('"').strip("'") for p in parts]
+
+    columns = split(header)
+    rows = [
+        (i + 1, split(line))
+        for i, line in enumerate(lines[header_idx + 1 :], start=header_idx + 1)
+        if line.strip() and not line.lstrip().startswith("#")
+    ]
+    return _Table(columns, rows, None)
+
+
+def _read_table(path: Path) -> _Table:
+    suffix = path.suffix.lower()
+    if suffix not in (".mot", ".sto", ".csv"):
+        raise InputError(str(path), f"unsupported file type '{suffix}': expected .mot, .sto or .csv")
+    if not path.is_file():
+        raise InputError(str(path), "file not found")
+    try:
+        lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError as exc:
+        raise InputError(str(path), f"cannot read file: {exc}") from None
+    return _read_opensim(path, lines) if suffix in (".mot", ".sto") else _read_csv(path, lines)
+
+
+def _available(columns: Sequence[str]) -> str:
+    return ", ".join(columns)
+
+
+def _find_named(path: Path, columns: list[str], name: str, parameter: str) -> int:
+    if name in columns:
+        return columns.index(name)
+    folded = [i for i, c in enumerate(columns) if c.lower() == name.lower()]
+    if len(folded) == 1:
+        return folded[0]
+    raise InputError(
+        str(path), f"column '{name}' (from {parameter}) not found; available columns: {_available(columns)}"
+    )
+
+
+def _find_auto(path: Path, columns: list[str], prefixes: tuple[str, ...], joint: str, parameter: str) -> int:
+    candidates = [i for i, c in enumerate(columns) if _strip_unit(c)[0].startswith(prefixes)]
+    if len(candidates) == 1:
+        return candidates[0]
+    wanted = " or ".join(f"'{p}*'" for p in prefixes)
+    if not candidates:
+        raise InputError(
+            str(path),
+            f"no {joint} angle column found (looked for names starting with {wanted}); set {parameter}; "
+            f"available columns: {_available(columns)}",
+        )
+    right = [i for i in candidates if _is_right_side(columns[i])]
+    if len(right) == 1:
+        return right[0]
+    raise InputError(
+        str(path),
+        f"ambiguous {joint} angle column: {_available([columns[i] for i in candidates])}; set {parameter}; "
+        f"available columns: {_available(columns)}",
+    )
+
+
+def _column_values(path: Path, table: _Table, index: int) -> np.ndarray:
+    name = table.columns[index]
+    out = np.empty(len(table.rows))
+    for k, (line_no, tokens) in enumerate(table.rows):
+        if index >= len(tokens):
+            raise InputError(str(path), f"line {line_no} has {len(tokens)} values, too few for column '{name}'")
+        token = tokens[index]
+        try:
+            out[k] = float(token) if token else math.nan
+        except ValueError:
+            raise InputError(str(path), f"line {line_no}, column '{name}': '{token}' is not a number") from None
+    return out
+
+
+def _check_finite(path: Path, name: str, values: np.ndarray, t: np.ndarray | None) -> None:
+    bad = np.flatnonzero(~np.isfinite(values))
+    if bad.size:
+        where = f"data row {bad[0] + 1}" + (f" (t = {t[bad[0]]:.6g} s)" if t is not None and np.isfinite(t[bad[0]]) else "")
+        raise InputError(str(path), f"column '{name}' has {bad.size} NaN/non-finite value(s), first at {where}")
+
+
+def _read_joint_angles(
+    path: str | os.PathLike[str],
+    hip_column: str | None = None,
+    knee_column: str | None = None,
+    angle_unit: str = "auto",
+) -> JointAngleData:
+    validation.one_of("angle_unit", angle_unit, ANGLE_UNITS)
+    file = Path(path)
+    table = _read_table(file)
+    columns = table.columns
+
+    time_idx = next((i for i, c in enumerate(columns) if c.lower() in TIME_COLUMNS), None)
+    if time_idx is None:
+        raise InputError(
+            str(file),
+            f"no time column (expected one of {', '.join(TIME_COLUMNS)}); available columns: {_available(columns)}",
+        )
+    hip_idx = (
+        _find_named(file, columns, hip_column, "hip_column")
+        if hip_column is not None
+        else _find_auto(file, columns, HIP_PREFIXES, "hip", "hip_column")
+    )
+    knee_idx = (
+        _find_named(file, columns, knee_column, "knee_column")
+        if knee_column is not None
+        else _find_auto(file, columns, KNEE_PREFIXES, "knee", "knee_column")
+    )
+    if hip_idx == knee_idx:
+        raise InputError(str(file), f"hip and knee both map to column '{columns[hip_idx]}'")
+
+    if len(table.rows) < MIN_SAMPLES:
+        raise InputError(str(file), f"too few samples: {len(table.rows)} rows, need at least {MIN_SAMPLES}")
+
+    t = _column_values(file, table, time_idx)
+    _check_finite(file, columns[time_idx], t, None)
+    raw = [_column_values(file, table, i) for i in (hip_idx, knee_idx)]
+    for idx, values in zip((hip_idx, knee_idx), raw):
+        _check_finite(file, columns[idx], values, t)
+    steps = np.diff(t)
+    if np.any(steps <= 0.0):
+        k = int(np.flatnonzero(steps <= 0.0)[0])
+        raise InputError(
+            str(file),
+            f"time column '{columns[time_idx]}' is not strictly increasing: "
+            f"t = {t[k]:.9g} s at data row {k + 1} is followed by {t[k + 1]:.9g} s",
+        )
+
+    units: list[str | None] = []
+    for idx in (hip_idx, knee_idx):
+        declared = _strip_unit(columns[idx])[1] or table.header_unit
+        if declared is not None and angle_unit != "auto" and declared != angle_unit:
+            origin = "its name" if _strip_unit(columns[idx])[1] else "the file header (inDegrees)"
+            raise InputError(
+                str(file),
+                f"column '{columns[idx]}' is in '{declared}' by {origin}, but angle_unit='{angle_unit}'",
+            )
+        units.append(declared or (None if angle_unit == "auto" else angle_unit))
+    undeclared = [values for values, unit in zip(raw, units) if unit is None]
+    if undeclared:
+        guess = "deg" if max(float(np.max(np.abs(v))) for v in undeclared) > DEGREE_THRESHOLD else "rad"
+        units = [unit or guess for unit in units]
+
+    angles = np.empty((t.size, 2))
+    for j, (idx, values, unit) in enumerate(zip((hip_idx, knee_idx), raw, units)):
+        scale = math.pi / 180.0 if unit == "deg" else 1.0
+        angles[:, j] = flexion_sign(columns[idx]) * scale * values
+    return JointAngleData(t, angles, (columns[hip_idx], columns[knee_idx]), (str(units[0]), str(units[1])))
+
+
+def load_joint_angles(
+    path: str | os.PathLike[str],
+    hip_column: str | None = None,
+    knee_column: str | None = None,
+    angle_unit: str = "auto",
+) -> tuple[np.ndarray, np.ndarray]:
+    """Read hip and knee angles from an OpenSim .mot/.sto or a .csv file.
+
+    Returns ``(t, angles)``: times (N,) [s] and angles (N, 2) [rad] in our convention
+    (hip, knee; flexion positive). Column, unit and sign rules are in the module docstring.
+    Raises :class:`InputError` for a missing or malformed file, missing columns (listing the
+    available ones), NaN values, non-increasing time or fewer than :data:`MIN_SAMPLES` rows.
+    """
+    data = _read_joint_angles(path, hip_column, knee_column, angle_unit)
+    return data.t, data.angles
+
+
+def sample_rate(t: np.ndarray) -> float:
+    """Sampling rate [Hz] from the median sample interval."""
+    return 1.0 / float(np.median(np.diff(t)))
+
+
+def max_harmonics(period: float, rate: float) -> int:
+    """Largest harmonic count whose top frequency stays below the Nyquist frequency rate / 2."""
+    return max(int(math.ceil(period * rate / 2.0)) - 1, 0)
+
+
+def _design(tau: np.ndarray, period: float, harmonics: int) -> np.ndarray:
+    theta = np.multiply.outer(tau * (_TWO_PI / period), np.arange(1, harmonics + 1))
+    return np.hstack((np.ones((tau.size, 1)), np.cos(theta), np.sin(theta)))
+
+
+def _lstsq_rms(tau: np.ndarray, angles: np.ndarray, period: float, harmonics: int) -> tuple[np.ndarray, np.ndarray]:
+    design = _design(tau, period, harmonics)
+    coef, *_ = np.linalg.lstsq(design, angles, rcond=None)
+    residual = angles - design @ coef
+    return coef, np.sqrt(np.mean(residual**2, axis=0))
+
+
+def estimate_period(t: np.ndarray, angles: np.ndarray, harmonics: int = 10) -> float:
+    """Gait-cycle period [s] of a record: hip autocorrelation, refined by a whole-record periodic fit.
+
+    ``t`` (N,) strictly increasing, ``angles`` (N, 2) [rad] (hip, knee). The hip angle is resampled
+    at the median sample rate and its normalised (unbiased) autocorrelation is searched, beyond its
+    first zero crossing and up to 75 % of the record length, for the smallest-lag local peak that
+    reaches 80 % of the highest one; a parabola through it gives a sub-sample lag. That lag is then
+    refined within +-2 samples to the period whose periodic Fourier series (``harmonics`` terms,
+    capped at the Nyquist limit) fits both joints over the whole record best. Raises
+    :class:`InputError` when the highest peak is below 0.5 or none exists (record shorter than
+    about 1.5 cycles, or not periodic).
+    """
+    t = np.asarray(t, dtype=float)
+    angles = np.asarray(angles, dtype=float)
+    rate = sample_rate(t)
+    n_grid = int(math.floor((t[-1] - t[0]) * rate)) + 1
+    grid = t[0] + np.arange(n_grid) / rate
+    x = np.interp(grid, t, angles[:, 0])
+    x = x - x.mean()
+    spectrum = np.fft.rfft(x, 2 * n_grid)
+    acf = np.fft.irfft(spectrum * np.conj(spectrum), 2 * n_grid)[:n_grid]
+    if acf[0] <= 0.0:
+        raise InputError("period estimate", "the hip angle is constant: cannot estimate the gait period")
+    acf = acf / (n_grid - np.arange(n_grid)) / (acf[0] / n_grid)
+    max_lag = int(0.75 * (n_grid - 1))
+    negative = np.flatnonzero(acf[: max_lag + 1] < 0.0)
+    problem = "no clear gait cycle in the hip angle (needs about 1.5 cycles or more); give period explicitly"
+    if negative.size == 0:
+        raise InputError("period estimate", problem)
+    lags = np.arange(negative[0] + 1, max_lag)
+    peaks = lags[(acf[lags] >= acf[lags - 1]) & (acf[lags] >= acf[lags + 1])]
+    if peaks.size == 0 or acf[peaks].max() < 0.5:
+        raise InputError("period estimate", problem)
+    k = int(peaks[acf[peaks] >= 0.8 * acf[peaks].max()][0])
+    left, mid, right = acf[k - 1], acf[k], acf[k + 1]
+    curvature = left - 2.0 * mid + right
+    coarse = (k + (0.5 * (left - right) / curvature if curvature < 0.0 else 0.0)) / rate
+
+    tau = t - t[0]
+    h = max(1, min(harmonics, max_harmonics(coarse, rate)))
+    candidates = coarse + np.linspace(-2.0, 2.0, 41) / rate
+    cost = np.array([np.sum(_lstsq_rms(tau, angles, p, h)[1] ** 2) for p in candidates])
+    b = int(np.clip(np.argmin(cost), 1, candidates.size - 2))
+    c_left, c_mid, c_right = cost[b - 1], cost[b], cost[b + 1]
+    curvature = c_left - 2.0 * c_mid + c_right
+    step = candidates[1] - candidates[0]
+    offset = 0.5 * (c_left - c_right) / curvature if curvature > 0.0 else 0.0
+    return float(candidates[b] + np.clip(offset, -1.0, 1.0) * step)
+
+
+def _smoothstep(u: float | np.ndarray, duration: float) -> tuple:
+    """C2 quintic smoothstep of u = t / duration in [0, 1]: value and first two time derivatives."""
+    s0 = u**3 * (10.0 + u * (-15.0 + 6.0 * u))
+    s1 = u**2 * (30.0 + u * (-60.0 + 30.0 * u)) / duration
+    s2 = u * (60.0 + u * (-180.0 + 120.0 * u)) / (duration * duration)
+    return s0, s1, s2
+
+
+class GaitReference:
+    """Smooth, exactly periodic hip/knee reference fitted to measured gait.
+
+    Attributes: ``config``; ``period`` the effective period [s] after cadence scaling;
+    ``source_period`` the period of the data [s]; ``harmonics``; ``fit_rms`` (2,) rms residual
+    of the Fourier fit against the fitted samples [rad]; ``fit_window`` (start, end) of the
+    fitted data [s, source time]; ``n_cycles`` fitted; ``columns`` and ``units`` read;
+    ``mean`` (2,) cycle mean [rad].
+    """
+
+    def __init__(self, config: GaitConfig = GaitConfig()) -> None:
+        self.config = config
+        path = BUILTIN_CSV if config.is_builtin else Path(config.source)
+        data = _read_joint_angles(path, config.hip_column, config.knee_column, config.angle_unit)
+        t, angles = data.t, data.angles
+        self.columns = data.columns
+        self.units = data.units
+
+        if config.is_builtin:
+            start = BUILTIN_HEEL_STRIKE
+            period = config.period if config.period is not None else BUILTIN_PERIOD
+        else:
+            start = float(t[0])
+            period = (
+                config.period
+                if config.period is not None
+                else estimate_period(t, angles, config.harmonics)
+            )
+        rate = sample_rate(t)
+        tol = 1e-6 / rate
+        span = float(t[-1]) - start
+        n_cycles = int(math.floor(span / period + 1e-6))
+        if n_cycles < 1:
+            raise InputError(
+                str(path), f"data from {start:.6g} s to {t[-1]:.6g} s cover less than one period ({period:.6g} s)"
+            )
+        end = start + n_cycles * period
+        inside = (t >= start - tol) & (t <= end + tol)
+        h_max = min(max_harmonics(period, rate), (int(inside.sum()) - 1) // 2)
+        if config.harmonics > h_max:
+            raise ParameterError(
+                "harmonics",
+                f"1 <= harmonics <= {h_max} (Nyquist limit of the data: period {period:.6g} s "
+                f"sampled at {rate:.6g} Hz, {int(inside.sum())} samples fitted)",
+                config.harmonics,
+            )
+        coef, rms = _lstsq_rms(t[inside] - start, angles[inside], period, config.harmonics)
+
+        self.source_period = float(period)
+        self.period = self.source_period / config.cadence_scale
+        self.harmonics = config.harmonics
+        self.fit_window = (float(start), float(end))
+        self.n_cycles = n_cycles
+        self.fit_rms = rms
+        self.fit_rms.setflags(write=False)
+        self.mean = coef[0].copy()
+        self.mean.setflags(write=False)
+
+        h = config.harmonics
+        a = coef[1 : h + 1] * config.rom_scale
+        b = coef[h + 1 :] * config.rom_scale
+        order = np.arange(1, h + 1, dtype=float)[:, None]
+        w = order * (_TWO_PI / self.period)
+        self._orders = order[:, 0].copy()
+        self._kernel = np.vstack(
+            (
+                np.hstack((a, w * b, -(w**2) * a)),
+                np.hstack((b, -w * a, -(w**2) * b)),
+            )
+        )
+        self._offset = np.concatenate((self.mean, np.zeros(4)))
+        self._inv_period = 1.0 / self.period
+        self._phase = config.phase
+        self._ramp = config.ramp_time if config.ramp_time > 0.0 else -math.inf
+        self._dt = config.dt
+
+    def _gait(self, t: np.ndarray) -> np.ndarray:
+        x = self._phase + t * self._inv_period
+        x -= np.floor(x)
+        theta = np.multiply.outer(x * _TWO_PI, self._orders)
+        out = np.concatenate((np.cos(theta), np.sin(theta)), axis=-1) @ self._kernel
+        out += self._offset
+        return out
+
+    def _apply_ramp(self, t: np.ndarray, out: np.ndarray) -> np.ndarray:
+        s0, s1, s2 = _smoothstep(np.clip(t / self._ramp, 0.0, 1.0), self._ramp)
+        m = np.zeros((t.size, 3, 3))
+        m[:, 0, 0] = m[:, 1, 1] = m[:, 2, 2] = s0
+        m[:, 1, 0] = s1
+        m[:, 2, 1] = 2.0 * s1
+        m[:, 2, 0] = s2
+        return (m @ out.reshape(t.size, 3, 2)).reshape(t.size, 6)
+
+    def sample(self, t: float) -> RefSample:
+        """Reference at t and t + dt (the per-step call of a discrete controller)."""
+        t = float(t)
+        if not math.isfinite(t):
+            raise ParameterError("t", "a finite number", t)
+        t_next = t + self._dt
+        out = self._gait(np.array((t, t_next)))
+        if t < self._ramp:
+            rows = []
+            for ti in (t, t_next):
+                s0, s1, s2 = _smoothstep(min(max(ti / self._ramp, 0.0), 1.0), self._ramp)
+                rows.append(((s0, 0.0, 0.0), (s1, s0, 0.0), (s2, 2.0 * s1, s0)))
+            out = (np.array(rows) @ out.reshape(2, 3, 2)).reshape(2, 6)
+        out.flags.writeable = False
+        return RefSample(t, out[0, 0:2], out[0, 2:4], out[0, 4:6], out[1, 0:2], out[1, 2:4])
+
+    def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Vectorised reference: q, dq, ddq, each (N, 2), at the times ``t`` (N,) [s]."""
+        times = np.atleast_1d(np.asarray(t, dtype=float)).ravel()
+        if not np.all(np.isfinite(times)):
+            raise ParameterError("t", "finite numbers", t)
+        out = np.empty((times.size, 6))
+        for lo in range(0, times.size, _EVAL_CHUNK):
+            chunk = times[lo : lo + _EVAL_CHUNK]
+            block = self._gait(chunk)
+            if self._ramp > 0.0 and chunk.min() < self._ramp:
+                block = self._apply_ramp(chunk, block)
+            out[lo : lo + _EVAL_CHUNK] = block
+        return out[:, 0:2].copy(), out[:, 2:4].copy(), out[:, 4:6].copy()
