@@ -49,7 +49,7 @@ venv: $(STAMP)
 $(STAMP): $(STAMP_DEPS)
 	@if [ ! -x "$(PY)" ]; then \
 	  py=$$($(find_python311)) || { \
-	    echo "make venv: Python 3.11 not found (tried $(PYTHON) python3.11 python3);" \
+	    echo "make venv: Python 3.11 not found (tried $(strip $(PYTHON) python3.11 python3));" \
 	         "install it or run 'make venv PYTHON=/path/to/python3.11'" >&2; exit 1; }; \
 	  echo "make venv: creating $(VENV) with $$py"; \
 	  "$$py" -m venv "$(VENV)"; \

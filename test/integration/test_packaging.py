@@ -358,5 +358,8 @@ def test_pip_install_metadata_serves_the_launchers(pip_venv, metadata):
     code = ('import json\nfrom importlib.metadata import entry_points\n'
             'print(json.dumps({ep.name: ep.value for ep in entry_points(group="console_scripts")'
             f' if ep.dist.name.replace("-", "_") == {PACKAGE!r}}}))')
-    result = _run([pip_venv['venv'] / 'bin' / 'python', '-c', code], timeout=60)
+    # cwd outside the work tree: `-c` puts cwd on sys.path, and an in-tree *.egg-info from
+    # the project's own editable install would otherwise answer instead of the venv's metadata.
+    result = _run([pip_venv['venv'] / 'bin' / 'python', '-c', code], cwd=pip_venv['venv'],
+                  timeout=60)
     assert json.loads(result.stdout) == metadata['console_scripts']
