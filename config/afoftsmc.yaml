@@ -2,7 +2,10 @@
 #   exo_controller --ros-args --params-file config/afoftsmc.yaml
 exo_controller:
   ros__parameters:
+    use_sim_time: true
     controller_type: afoftsmc
+    trigger: state                 # state: answer each state | timer: own 1 kHz timer
+    publish_internals: true
     joint_names: [hip_flexion_r, knee_flexion_r]
     dt: 0.001
     model:

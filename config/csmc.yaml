@@ -1,7 +1,10 @@
 # CSMC baseline, eq (49)-(50) of Zhou et al. 2023 (after Gao et al. 1995).
 exo_controller:
   ros__parameters:
+    use_sim_time: true
     controller_type: csmc
+    trigger: state                 # state: answer each state | timer: own 1 kHz timer
+    publish_internals: true
     joint_names: [hip_flexion_r, knee_flexion_r]
     dt: 0.001
     model:

@@ -1,7 +1,10 @@
 # FTSMC baseline, eq (51)-(52) of Zhou et al. 2023 (after Wang et al. 2020), corrected (math.md §5).
 exo_controller:
   ros__parameters:
+    use_sim_time: true
     controller_type: ftsmc
+    trigger: state                 # state: answer each state | timer: own 1 kHz timer
+    publish_internals: true
     joint_names: [hip_flexion_r, knee_flexion_r]
     dt: 0.001
     model:

@@ -23,3 +23,10 @@ exo_plant_sim:
     disturbance_omega: 1.0
     start_on_reference: true
     initial_offset: [0.0, 0.0]
+    time_mode: lockstep            # lockstep (simulated time) | realtime
+    min_subscribers: 1             # start once /joint_states has this many subscribers
+    autostart: true
+    resend_period: 1.0
+    command_timeout: 10.0
+    safe_torque: zero              # zero | damping
+    safe_damping: [2.0, 1.0]

@@ -128,6 +128,8 @@ class ControlLaw(Protocol):
 
     def reset(self) -> None: ...
 
+    def update_config(self, config) -> None: ...
+
 
 class _DiscreteSmc:
     """Shared plumbing: errors, nominal model terms, the signal table."""
@@ -160,11 +162,17 @@ class Afoftsmc(_DiscreteSmc):
 
     def __init__(self, config: AfoftsmcConfig, model: DiscreteModel) -> None:
         super().__init__(model, config.dt)
+        self.gl = GLOperator(config.lam, config.dt, config.memory)
+        self.update_config(config)
+
+    def update_config(self, config: AfoftsmcConfig) -> None:
+        """New gains from the next step on; a new λ or L restarts the fractional memory."""
+        if (config.lam, config.memory, config.dt) != (self.gl.order, self.gl.memory, self.gl.dt):
+            self.gl = GLOperator(config.lam, config.dt, config.memory)
         self.config = config
         self.c1 = np.array(config.c1)
         self.c2 = np.array(config.c2)
         self.q = 1.0 - np.array(config.sigma) * config.dt
-        self.gl = GLOperator(config.lam, config.dt, config.memory)
 
     def reset(self) -> None:
         super().reset()
@@ -208,6 +216,9 @@ class Csmc(_DiscreteSmc):
 
     def __init__(self, config: CsmcConfig, model: DiscreteModel) -> None:
         super().__init__(model, config.dt)
+        self.update_config(config)
+
+    def update_config(self, config: CsmcConfig) -> None:
         self.config = config
         self.c = np.array(config.c)
         self.eps = np.array(config.eps_c)
@@ -235,6 +246,9 @@ class Ftsmc(_DiscreteSmc):
 
     def __init__(self, config: FtsmcConfig, model: DiscreteModel) -> None:
         super().__init__(model, config.dt)
+        self.update_config(config)
+
+    def update_config(self, config: FtsmcConfig) -> None:
         self.config = config
         self.c1 = np.array(config.c1)
         self.c2 = np.array(config.c2)

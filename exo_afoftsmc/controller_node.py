@@ -1,0 +1,205 @@
+"""``exo_controller``: the 1 kHz sliding-mode controller as a ROS 2 node.
+
+Per state on ``/joint_states`` it samples the reference trajectory at the state's stamp,
+calls the law once (``u = law.step(x, ref)``) and publishes the torques as a JointState
+effort command (stamp = the state's), as std_msgs/Float64MultiArray on
+``/effort_controller/commands`` (ros2_control JointGroupEffortController), and its internals
+on ``/exo_controller/internals`` (a JointState whose names label each signal).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+
+from exo_afoftsmc import ros_io
+from exo_afoftsmc.controller_config import CONTROLLER_PARAMS, build_law, law_configs
+from exo_afoftsmc.errors import ExoError, InputError, ParameterError
+from exo_afoftsmc.param_spec import ParamSpec, resolve
+from exo_reference.trajectory import TrajectorySampler
+
+NODE_PARAMS = CONTROLLER_PARAMS + [
+    ParamSpec("trigger", "state", "state: answer every joint state | timer: own 1 kHz timer on the latest state",
+              choices=("state", "timer")),
+    ParamSpec("publish_internals", True, "publish the law's internals every step"),
+]
+#: what cannot change while running (the law's structure); gains can.
+_READ_ONLY = ("controller_type", "joint_names", "dt", "trigger", "publish_internals",
+              "afoftsmc.memory", "afoftsmc.lambda") + tuple(
+    s.name for s in CONTROLLER_PARAMS if s.name.startswith("model."))
+_CORE = tuple(s.name for s in CONTROLLER_PARAMS)
+
+
+class ControllerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("exo_controller")
+        self.p = ros_io.declare_parameters(self, NODE_PARAMS, read_only=_READ_ONLY)
+        core = {k: self.p[k] for k in _CORE}
+        self.law = build_law(core)
+        self.dt = self.p["dt"]
+        self.joints = list(self.p["joint_names"])
+        self.state_map = ros_io.JointMap(self.joints, ros_io.STATE_TOPIC)
+        self.sampler: TrajectorySampler | None = None
+        self.pending_configs = None
+        self.last_stamp = -1
+        self.last_command: JointState | None = None
+        self.steps = 0
+        self.rejected: dict[str, int] = {}
+        self.compute_ns = np.zeros(4096, dtype=np.int64)
+        self.deadline_misses = 0
+        self.latest_state: JointState | None = None
+        self.signal_names = [f"{g}/{j}" for g in ("q_d", "dq_d") + tuple(self.law.signal_groups)
+                             for j in self.joints]
+        self._signal_values = np.zeros(len(self.signal_names))
+
+        self.pub_cmd = self.create_publisher(JointState, ros_io.COMMAND_TOPIC, ros_io.LOOP_QOS)
+        self.pub_group = self.create_publisher(Float64MultiArray, ros_io.GROUP_COMMAND_TOPIC,
+                                               ros_io.LOOP_QOS)
+        self.pub_internals = self.create_publisher(JointState, ros_io.INTERNALS_TOPIC, ros_io.LOOP_QOS)
+        self.pub_diag = self.create_publisher(ros_io.DiagnosticArray, ros_io.DIAGNOSTICS_TOPIC,
+                                              ros_io.DIAGNOSTICS_QOS)
+        self.create_subscription(JointTrajectory, ros_io.REFERENCE_TOPIC, self.on_reference,
+                                 ros_io.LATCHED_QOS)
+        self.state_sub = None
+        self._ready_timer = self.create_timer(0.02, self.try_ready, clock=ros_io.steady_clock())
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.create_timer(1.0, self.publish_diagnostics)
+        self.get_logger().info(f"{self.law.name} controller, joints {self.joints}, dt {self.dt} s")
+
+    # ------------------------------------------------------------ setup
+    def on_reference(self, msg: JointTrajectory) -> None:
+        try:
+            times, q, dq, ddq = ros_io.trajectory_to_arrays(msg, self.joints)
+            if self.sampler is None:
+                self.sampler = TrajectorySampler(times, q, dq, ddq, self.dt)
+            else:
+                self.sampler.extend(times, q, dq, ddq)
+                self.sampler.discard_before(self.last_stamp * 1e-9 - 1.0)
+        except ExoError as exc:
+            self._reject("bad trajectory", str(exc))
+
+    def try_ready(self) -> None:
+        """Listen to states only once the reference is here and the command topic is matched,
+        so the first state is answered and the answer is delivered."""
+        if self.sampler is None or self.pub_cmd.get_subscription_count() < 1:
+            return
+        self._ready_timer.cancel()
+        self.state_sub = self.create_subscription(JointState, ros_io.STATE_TOPIC, self.on_state,
+                                                  ros_io.LOOP_QOS)
+        if self.p["trigger"] == "timer":
+            self.create_timer(self.dt, self.on_timer)
+        self.get_logger().info("reference received and command topic matched: listening to states")
+
+    # ------------------------------------------------------------ the step
+    def on_state(self, msg: JointState) -> None:
+        if self.p["trigger"] == "timer":
+            self.latest_state = msg
+            return
+        self.answer(msg)
+
+    def on_timer(self) -> None:
+        if self.latest_state is not None:
+            self.answer(self.latest_state)
+
+    def answer(self, msg: JointState) -> None:
+        stamp = ros_io.stamp_to_ns(msg.header.stamp)
+        if stamp == self.last_stamp and self.last_command is not None:
+            if self.p["trigger"] == "state":
+                self.pub_cmd.publish(self.last_command)
+            return
+        if stamp < self.last_stamp:
+            self._reject("out-of-order stamp", f"state stamped {stamp} ns after {self.last_stamp} ns")
+            return
+        t0 = time.perf_counter_ns()
+        try:
+            x = ros_io.joint_state_to_state(msg, self.state_map)
+        except InputError as exc:
+            self._reject("bad joint state", str(exc))
+            self._send(stamp, np.zeros(2))
+            return
+        try:
+            ref = self.sampler.sample(stamp * 1e-9)
+        except InputError as exc:
+            self._reject("no reference", str(exc))
+            self._send(stamp, np.zeros(2))
+            return
+        if self.pending_configs is not None:
+            self._apply(self.pending_configs)
+        u = self.law.step(x, ref)
+        if not np.all(np.isfinite(u)):
+            self._reject("non-finite torque", f"law returned {u.tolist()} at {stamp} ns; sent 0")
+            u = np.zeros(2)
+        if self.p["publish_internals"]:
+            vals = self._signal_values
+            n = len(self.joints)
+            vals[:n], vals[n:2 * n] = ref.q, ref.dq
+            vals[2 * n:] = self.law.signals.ravel()
+            self.pub_internals.publish(ros_io.make_joint_state(stamp, self.signal_names, position=vals))
+        self._send(stamp, u)
+        elapsed = time.perf_counter_ns() - t0
+        self.compute_ns[self.steps % len(self.compute_ns)] = elapsed
+        if elapsed > self.dt * 1e9:
+            self.deadline_misses += 1
+        self.steps += 1
+
+    def _send(self, stamp: int, u: np.ndarray) -> None:
+        cmd = ros_io.make_joint_state(stamp, self.joints, effort=u)
+        self.pub_group.publish(Float64MultiArray(data=u.tolist()))
+        self.pub_cmd.publish(cmd)
+        self.last_command, self.last_stamp = cmd, stamp
+
+    # ------------------------------------------------------------ run-time parameters
+    def on_set_parameters(self, params):
+        try:
+            values = ros_io.parameter_changes(params, NODE_PARAMS, self.p)
+            configs = law_configs(resolve(CONTROLLER_PARAMS, {k: values[k] for k in _CORE}))
+        except ParameterError as exc:
+            return ros_io.result(False, str(exc))
+        self.p = values
+        self.pending_configs = configs
+        return ros_io.result(True)
+
+    def _apply(self, configs) -> None:
+        self.law.update_config(getattr(configs, self.law.name))
+        self.pending_configs = None
+        self.get_logger().info("new gains applied")
+
+    # ------------------------------------------------------------ reporting
+    def _reject(self, cause: str, detail: str) -> None:
+        n = self.rejected.get(cause, 0)
+        self.rejected[cause] = n + 1
+        if n == 0:
+            self.get_logger().warn(f"rejected ({cause}): {detail} (further ones are counted)")
+
+    def stats(self) -> dict[str, object]:
+        n = min(self.steps, len(self.compute_ns))
+        us = self.compute_ns[:n] / 1e3
+        out: dict[str, object] = {"controller_type": self.law.name, "steps": self.steps,
+                                  "deadline_misses": self.deadline_misses,
+                                  "rejected": dict(self.rejected)}
+        if n:
+            out.update(compute_us_median=round(float(np.median(us)), 1),
+                       compute_us_p99=round(float(np.percentile(us, 99)), 1),
+                       compute_us_max=round(float(us.max()), 1))
+        return out
+
+    def publish_diagnostics(self) -> None:
+        level = ros_io.LEVELS["warn" if self.rejected else "ok"]
+        msg = "listening" if self.state_sub is not None else "waiting for reference/plant"
+        self.pub_diag.publish(ros_io.diagnostics(self.get_clock().now().nanoseconds,
+                                                 "exo_controller: loop", level, msg, self.stats()))
+
+    def close(self) -> None:
+        self.get_logger().info(f"stats: {self.stats()}")
+
+
+def main(args: list[str] | None = None) -> None:
+    raise SystemExit(ros_io.run_node(ControllerNode, args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,247 @@
+"""``exo_plant_sim``: the simulated 2-DOF leg as a ROS 2 node.
+
+Lockstep (default): the plant owns time. It publishes ``/clock`` = kT and state k on
+``/joint_states``, waits for the effort command stamped kT, applies it over one period and
+publishes k+1. Real time: it steps on a 1 kHz wall timer with zero-order hold of the latest
+command, counting missed periods and state→command latency. After ``duration`` it stops and
+the process exits 0.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.task import Future
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from exo_afoftsmc import ros_io
+from exo_afoftsmc.errors import ExoError, InputError
+from exo_afoftsmc.param_spec import ParamSpec
+from exo_plant_sim.config import PLANT_PARAMS, initial_state, plant_config
+from exo_plant_sim.plant import Plant
+from exo_reference.trajectory import TrajectorySampler
+
+NODE_PARAMS = PLANT_PARAMS + [
+    ParamSpec("time_mode", "lockstep", "lockstep (simulated time) | realtime (1 kHz wall timer)",
+              choices=("lockstep", "realtime")),
+    ParamSpec("min_subscribers", 1, "start once /joint_states has this many subscribers", 0, 1000),
+    ParamSpec("autostart", True, "start when matched; false: wait for the ~/start service"),
+    ParamSpec("resend_period", 1.0, "lockstep: re-send the state if no command after this [s wall]",
+              0.01, 3600.0),
+    ParamSpec("command_timeout", 10.0,
+              "lockstep: fail the run after this long without a command [s wall]; "
+              "realtime: apply safe_torque when the command is older than this [s]", 0.0005, 3600.0),
+    ParamSpec("safe_torque", "zero", "torque when commands are stale or unusable: zero | damping",
+              choices=("zero", "damping")),
+    ParamSpec("safe_damping", [2.0, 1.0], "damping gains for safe_torque = damping [N·m·s/rad]"),
+]
+_READ_ONLY = tuple(s.name for s in NODE_PARAMS)
+
+
+class PlantSimNode(Node):
+    def __init__(self) -> None:
+        super().__init__("exo_plant_sim")
+        p = ros_io.declare_parameters(self, NODE_PARAMS, read_only=_READ_ONLY)
+        self.p = p
+        self.config = plant_config({k: p[k] for k in (s.name for s in PLANT_PARAMS)})
+        self.dt = p["dt"]
+        self.dt_ns = ros_io.step_to_ns(1, self.dt)
+        self.steps = int(round(p["duration"] / self.dt))
+        self.joints = list(p["joint_names"])
+        self.cmd_map = ros_io.JointMap(self.joints, ros_io.COMMAND_TOPIC)
+        self.done = Future()
+        self.exit_code = 0
+        self.plant: Plant | None = None
+        self.running = False
+        self.k = 0
+        self.command = np.zeros(2)
+        self.command_k = -1
+        self.rejected: dict[str, int] = {}
+        self.resends = 0
+        self.missed_periods = 0
+        self.latency_ns = np.zeros(self.steps, dtype=np.int64)
+        self.latency_n = 0
+        self._publish_wall_ns = 0
+        self._last_publish_wall = time.monotonic()
+        self._step_resends = 0
+
+        self.pub_state = self.create_publisher(JointState, ros_io.STATE_TOPIC, ros_io.LOOP_QOS)
+        self.pub_clock = self.create_publisher(Clock, ros_io.CLOCK_TOPIC, ros_io.LOOP_QOS)
+        self.pub_diag = self.create_publisher(ros_io.DiagnosticArray, ros_io.DIAGNOSTICS_TOPIC,
+                                              ros_io.DIAGNOSTICS_QOS)
+        self.create_subscription(JointState, ros_io.COMMAND_TOPIC, self.on_command, ros_io.LOOP_QOS)
+        if p["start_on_reference"]:
+            self.create_subscription(JointTrajectory, ros_io.REFERENCE_TOPIC, self.on_reference,
+                                     ros_io.LATCHED_QOS)
+        else:
+            self._init_plant(None)
+        from std_srvs.srv import Trigger
+        self.create_service(Trigger, "~/start", self.on_start)
+        self._start_requested = p["autostart"]
+        self._start_timer = self.create_timer(0.02, self.try_start, clock=ros_io.steady_clock())
+        self.create_timer(1.0, self.publish_diagnostics, clock=ros_io.steady_clock())
+        self.get_logger().info(
+            f"plant ready: {p['time_mode']}, {self.steps} steps of {self.dt} s, joints {self.joints}")
+
+    # ------------------------------------------------------------ start
+    def _init_plant(self, reference_x0: np.ndarray | None) -> None:
+        overrides = {k: self.p[k] for k in (s.name for s in PLANT_PARAMS)}
+        self.plant = Plant(self.config, initial_state(overrides, reference_x0))
+
+    def on_reference(self, msg: JointTrajectory) -> None:
+        if self.plant is not None:
+            return
+        try:
+            times, q, dq, ddq = ros_io.trajectory_to_arrays(msg, self.joints)
+            x0 = TrajectorySampler(times, q, dq, ddq, self.dt).sample(0.0).x_d
+        except ExoError as exc:
+            self.get_logger().error(f"cannot take the initial state from the reference: {exc}")
+            return
+        self._init_plant(x0)
+
+    def on_start(self, request, response):
+        self._start_requested = True
+        response.success = True
+        response.message = "start requested"
+        return response
+
+    def try_start(self) -> None:
+        if self.running or self.plant is None or not self._start_requested:
+            return
+        if self.pub_state.get_subscription_count() < self.p["min_subscribers"]:
+            return
+        self._start_timer.cancel()
+        self.running = True
+        self.get_logger().info(f"starting at x0 = {np.round(self.plant.x, 6).tolist()}")
+        self.publish_state()
+        if self.p["time_mode"] == "lockstep":
+            self.create_timer(min(self.p["resend_period"], 0.25), self.lockstep_watchdog, clock=ros_io.steady_clock())
+        else:
+            self._t0 = time.monotonic_ns()
+            self.create_timer(self.dt, self.realtime_tick)
+
+    # ------------------------------------------------------------ stepping
+    def publish_state(self) -> None:
+        stamp = self.k * self.dt_ns
+        self.pub_clock.publish(Clock(clock=ros_io.ns_to_stamp(stamp)))
+        self.pub_state.publish(self._state_msg())
+        self._publish_wall_ns = time.monotonic_ns()
+        self._last_publish_wall = time.monotonic()
+        self._step_resends = 0
+
+    def _state_msg(self) -> JointState:
+        x = self.plant.x
+        return ros_io.make_joint_state(self.k * self.dt_ns, self.joints, x[:2], x[2:],
+                                       self.plant.applied)
+
+    def on_command(self, msg: JointState) -> None:
+        if not self.running:
+            return
+        stamp = ros_io.stamp_to_ns(msg.header.stamp)
+        want = self.k * self.dt_ns
+        if stamp != want:
+            self._reject("stale stamp" if stamp < want else "future stamp",
+                         f"command stamped {stamp} ns while waiting for {want} ns")
+            return
+        try:
+            u = ros_io.joint_state_efforts(msg, self.cmd_map)
+        except InputError as exc:
+            self._reject("bad command", str(exc))
+            u = self.safe_torque()
+        if self.latency_n < len(self.latency_ns):
+            self.latency_ns[self.latency_n] = time.monotonic_ns() - self._publish_wall_ns
+            self.latency_n += 1
+        if self.p["time_mode"] == "lockstep":
+            self.advance(u)
+        else:
+            self.command, self.command_k = u, self.k
+
+    def advance(self, u: np.ndarray) -> None:
+        self.plant.step(u)
+        self.k += 1
+        if self.k >= self.steps:
+            self.finish(0, f"finished {self.steps} steps ({self.steps * self.dt:.3f} s simulated)")
+        else:
+            self.publish_state()
+
+    def realtime_tick(self) -> None:
+        if not self.running:
+            return
+        due = self._t0 + (self.k + 1) * self.dt_ns
+        late = time.monotonic_ns() - due
+        if late > self.dt_ns:
+            self.missed_periods += 1
+        stale = self.command_k < self.k - int(self.p["command_timeout"] / self.dt)
+        u = self.safe_torque() if stale else self.command
+        self.advance(u)
+
+    def safe_torque(self) -> np.ndarray:
+        if self.p["safe_torque"] == "damping":
+            return -np.asarray(self.p["safe_damping"]) * self.plant.x[2:]
+        return np.zeros(2)
+
+    def lockstep_watchdog(self) -> None:
+        if not self.running:
+            return
+        waited = time.monotonic() - self._last_publish_wall
+        if waited > self.p["command_timeout"]:
+            self.finish(1, f"no effort command for step {self.k} within "
+                           f"command_timeout = {self.p['command_timeout']} s; stopping")
+        elif waited > self.p["resend_period"] * (self._step_resends + 1):
+            self._step_resends += 1
+            self.resends += 1
+            self.get_logger().warn(f"no command for step {self.k} after {waited:.2f} s: re-sending state")
+            self.pub_state.publish(self._state_msg())
+
+    def _reject(self, cause: str, detail: str) -> None:
+        n = self.rejected.get(cause, 0)
+        self.rejected[cause] = n + 1
+        if n == 0:
+            self.get_logger().warn(f"rejected {cause}: {detail} (further ones are counted)")
+
+    # ------------------------------------------------------------ reporting
+    def stats(self) -> dict[str, object]:
+        lat = self.latency_ns[:self.latency_n] / 1e3
+        out: dict[str, object] = {
+            "time_mode": self.p["time_mode"], "step": self.k, "steps": self.steps,
+            "saturation_count": self.plant.saturation_count.tolist() if self.plant else [0, 0],
+            "joint_limit_count": self.plant.limit_count.tolist() if self.plant else [0, 0],
+            "resends": self.resends, "missed_periods": self.missed_periods,
+            "rejected": dict(self.rejected),
+        }
+        if lat.size:
+            out.update(latency_us_p50=round(float(np.percentile(lat, 50)), 1),
+                       latency_us_p99=round(float(np.percentile(lat, 99)), 1),
+                       latency_us_max=round(float(lat.max()), 1))
+        return out
+
+    def publish_diagnostics(self, level: bytes = ros_io.LEVELS["ok"], message: str = "") -> None:
+        stats = self.stats()
+        if not message:
+            message = "running" if self.running else "waiting to start"
+        self.pub_diag.publish(ros_io.diagnostics(self.k * self.dt_ns, "exo_plant_sim: loop",
+                                                 level, message, stats))
+
+    def finish(self, code: int, message: str) -> None:
+        self.running = False
+        self.exit_code = code
+        log = self.get_logger().info if code == 0 else self.get_logger().error
+        log(message)
+        stats = self.stats()
+        self.get_logger().info(f"stats: {stats}")
+        self.publish_diagnostics(ros_io.LEVELS["ok" if code == 0 else "error"], message)
+        for pub in (self.pub_state, self.pub_clock, self.pub_diag):
+            pub.wait_for_all_acked(ros_io.Duration(seconds=2.0))
+        if not self.done.done():
+            self.done.set_result(code)
+
+
+def main(args: list[str] | None = None) -> None:
+    raise SystemExit(ros_io.run_node(PlantSimNode, args))
+
+
+if __name__ == "__main__":
+    main()
