@@ -46,6 +46,13 @@ CONTROLLER_PARAMS = [
     ParamSpec("ftsmc.literal_eq51", False, "use eq (51) as printed (unstable) instead of the corrected form"),
 ]
 
+#: The exo_controller node's full table: the core parameters plus the node-only ones.
+CONTROLLER_NODE_PARAMS = CONTROLLER_PARAMS + [
+    ParamSpec("trigger", "state", "state: answer every joint state | timer: own 1 kHz timer on the latest state",
+              choices=("state", "timer")),
+    ParamSpec("publish_internals", True, "publish the law's internals every step"),
+]
+
 
 def law_configs(p: Mapping[str, Any]) -> LawConfigs:
     dt = p["dt"]

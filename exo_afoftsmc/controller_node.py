@@ -17,16 +17,13 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from exo_afoftsmc import ros_io
-from exo_afoftsmc.controller_config import CONTROLLER_PARAMS, build_law, law_configs
+from exo_afoftsmc.controller_config import (CONTROLLER_NODE_PARAMS, CONTROLLER_PARAMS,
+                                            build_law, law_configs)
 from exo_afoftsmc.errors import ExoError, InputError, ParameterError
-from exo_afoftsmc.param_spec import ParamSpec, resolve
+from exo_afoftsmc.param_spec import resolve
 from exo_reference.trajectory import TrajectorySampler
 
-NODE_PARAMS = CONTROLLER_PARAMS + [
-    ParamSpec("trigger", "state", "state: answer every joint state | timer: own 1 kHz timer on the latest state",
-              choices=("state", "timer")),
-    ParamSpec("publish_internals", True, "publish the law's internals every step"),
-]
+NODE_PARAMS = CONTROLLER_NODE_PARAMS
 #: what cannot change while running (the law's structure); gains can.
 _READ_ONLY = ("controller_type", "joint_names", "dt", "trigger", "publish_internals",
               "afoftsmc.memory", "afoftsmc.lambda") + tuple(

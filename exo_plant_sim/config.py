@@ -46,6 +46,23 @@ PLANT_PARAMS = LEG_PARAMS + [
 ]
 
 
+#: The exo_plant_sim node's full table: the core parameters plus the node-only ones.
+PLANT_NODE_PARAMS = PLANT_PARAMS + [
+    ParamSpec("time_mode", "lockstep", "lockstep (simulated time) | realtime (1 kHz wall timer)",
+              choices=("lockstep", "realtime")),
+    ParamSpec("min_subscribers", 1, "start once /joint_states has this many subscribers", 0, 1000),
+    ParamSpec("autostart", True, "start when matched; false: wait for the ~/start service"),
+    ParamSpec("resend_period", 1.0, "lockstep: re-send the state if no command after this [s wall]",
+              0.01, 3600.0),
+    ParamSpec("command_timeout", 10.0,
+              "lockstep: fail the run after this long without a command [s wall]; "
+              "realtime: apply safe_torque when the command is older than this [s]", 0.0005, 3600.0),
+    ParamSpec("safe_torque", "zero", "torque when commands are stale or unusable: zero | damping",
+              choices=("zero", "damping")),
+    ParamSpec("safe_damping", [2.0, 1.0], "damping gains for safe_torque = damping [N·m·s/rad]"),
+]
+
+
 def leg_params(p: Mapping[str, Any]) -> LegParams:
     return LegParams.anthropometric(p["leg.height"], p["leg.mass"],
                                     p["leg.exo_thigh_mass"], p["leg.exo_shank_mass"])

@@ -19,25 +19,11 @@ from trajectory_msgs.msg import JointTrajectory
 
 from exo_afoftsmc import ros_io
 from exo_afoftsmc.errors import ExoError, InputError
-from exo_afoftsmc.param_spec import ParamSpec
-from exo_plant_sim.config import PLANT_PARAMS, initial_state, plant_config
+from exo_plant_sim.config import PLANT_NODE_PARAMS, PLANT_PARAMS, initial_state, plant_config
 from exo_plant_sim.plant import Plant
 from exo_reference.trajectory import TrajectorySampler
 
-NODE_PARAMS = PLANT_PARAMS + [
-    ParamSpec("time_mode", "lockstep", "lockstep (simulated time) | realtime (1 kHz wall timer)",
-              choices=("lockstep", "realtime")),
-    ParamSpec("min_subscribers", 1, "start once /joint_states has this many subscribers", 0, 1000),
-    ParamSpec("autostart", True, "start when matched; false: wait for the ~/start service"),
-    ParamSpec("resend_period", 1.0, "lockstep: re-send the state if no command after this [s wall]",
-              0.01, 3600.0),
-    ParamSpec("command_timeout", 10.0,
-              "lockstep: fail the run after this long without a command [s wall]; "
-              "realtime: apply safe_torque when the command is older than this [s]", 0.0005, 3600.0),
-    ParamSpec("safe_torque", "zero", "torque when commands are stale or unusable: zero | damping",
-              choices=("zero", "damping")),
-    ParamSpec("safe_damping", [2.0, 1.0], "damping gains for safe_torque = damping [N·m·s/rad]"),
-]
+NODE_PARAMS = PLANT_NODE_PARAMS
 _READ_ONLY = tuple(s.name for s in NODE_PARAMS)
 
 
@@ -50,6 +36,7 @@ class PlantSimNode(Node):
         self.dt = p["dt"]
         self.dt_ns = ros_io.step_to_ns(1, self.dt)
         self.steps = int(round(p["duration"] / self.dt))
+        self._progress_every = max(1, int(round(1.0 / self.dt)))
         self.joints = list(p["joint_names"])
         self.cmd_map = ros_io.JointMap(self.joints, ros_io.COMMAND_TOPIC)
         self.done = Future()
@@ -162,20 +149,31 @@ class PlantSimNode(Node):
     def advance(self, u: np.ndarray) -> None:
         self.plant.step(u)
         self.k += 1
+        if self.k % self._progress_every == 0:
+            self.get_logger().info(f"progress: {self.k * self.dt:.3f} s of {self.steps * self.dt:.3f} s")
         if self.k >= self.steps:
             self.finish(0, f"finished {self.steps} steps ({self.steps * self.dt:.3f} s simulated)")
         else:
             self.publish_state()
 
     def realtime_tick(self) -> None:
+        """Advance the plant to the wall clock, holding the latest command (zero-order hold).
+
+        A tick that comes late integrates every period it missed with the held command, as
+        the physical leg would; only the newest state is published, the others are counted
+        as missed periods."""
         if not self.running:
             return
-        due = self._t0 + (self.k + 1) * self.dt_ns
-        late = time.monotonic_ns() - due
-        if late > self.dt_ns:
-            self.missed_periods += 1
+        due = (time.monotonic_ns() - self._t0) // self.dt_ns
+        behind = int(due) - self.k
+        if behind < 1:
+            return
+        self.missed_periods += behind - 1
         stale = self.command_k < self.k - int(self.p["command_timeout"] / self.dt)
         u = self.safe_torque() if stale else self.command
+        for _ in range(min(behind, self.steps - self.k) - 1):
+            self.plant.step(u)
+            self.k += 1
         self.advance(u)
 
     def safe_torque(self) -> np.ndarray:

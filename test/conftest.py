@@ -10,3 +10,4 @@ def pytest_configure(config):
 
 
 # --- node/bag fixtures below ---
+

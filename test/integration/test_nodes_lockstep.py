@@ -1,0 +1,132 @@
+"""The three real nodes as separate processes over DDS, in lockstep simulated time.
+
+The paper's 3 s scenario for each controller must reproduce the offline loop (same YAML
+files, no middleware) to within a tight tolerance, with exactly one state and one command
+per step and consecutive stamps. Nothing here depends on wall-clock speed.
+"""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+from exo_afoftsmc.config_files import config_dir
+from exo_afoftsmc.scenario import load_scenario
+from helpers import domain_id_for, read_bag, read_log, ros_env, running, stop, wait_for_line
+
+CASE = "mismatch_offset"
+T_NS = 1_000_000
+JOINTS = ["hip_flexion_r", "knee_flexion_r"]
+
+
+def experiment(out, controller, domain, *extra):
+    import subprocess
+    cmd = [sys.executable, "-m", "exo_afoftsmc.experiment", "--controller", controller,
+           "--case", CASE, "--output", str(out), "--domain-id", str(domain), "--no-figures", *extra]
+    return subprocess.run(cmd, env=ros_env(domain), capture_output=True, text=True, timeout=600)
+
+
+def stamps(msgs):
+    return np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in msgs])
+
+
+def by_name(msgs, field, names):
+    idx = [list(msgs[0][1].name).index(n) for n in names]
+    return np.array([[getattr(m, field)[i] for i in idx] for _, m in msgs])
+
+
+@pytest.fixture(scope="module", params=["afoftsmc", "csmc", "ftsmc"])
+def ros_run(request, tmp_path_factory):
+    out = tmp_path_factory.mktemp(f"run_{request.param}")
+    domain = domain_id_for(f"lockstep-{request.param}")
+    proc = experiment(out, request.param, domain)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return request.param, out / f"{request.param}_{CASE}", read_bag(out / f"{request.param}_{CASE}")
+
+
+def test_one_state_and_one_command_per_step_with_consecutive_stamps(ros_run):
+    _, _, bag = ros_run
+    steps = 3000
+    for topic in ("/joint_states", "/exo_controller/effort_command", "/exo_controller/internals"):
+        st = stamps(bag[topic])
+        assert len(st) == steps, topic
+        np.testing.assert_array_equal(st, np.arange(steps) * T_NS, err_msg=topic)
+    assert len(bag["/effort_controller/commands"]) == steps
+    assert len(bag["/clock"]) == steps
+    assert list(bag["/joint_states"][0][1].name) == JOINTS
+
+
+def test_ros_loop_reproduces_offline_loop(ros_run):
+    controller, _, bag = ros_run
+    offline = load_scenario(controller, CASE).run()
+    q = by_name(bag["/joint_states"], "position", JOINTS)
+    dq = by_name(bag["/joint_states"], "velocity", JOINTS)
+    u = by_name(bag["/exo_controller/effort_command"], "effort", JOINTS)
+    np.testing.assert_allclose(q, offline.x[:, :2], atol=1e-9)
+    np.testing.assert_allclose(dq, offline.x[:, 2:], atol=1e-7)
+    np.testing.assert_allclose(u, offline.u, atol=1e-6 * max(1.0, np.abs(offline.u).max()))
+    internals = bag["/exo_controller/internals"]
+    q_d = by_name(internals, "position", [f"q_d/{j}" for j in JOINTS])
+    e = q_d - q
+    ours = np.sqrt(np.mean(e ** 2, axis=0))
+    ref = [m.rmse for m in offline.metrics()]
+    np.testing.assert_allclose(ours, ref, rtol=1e-6)
+
+
+def test_applied_effort_in_next_state_equals_command(ros_run):
+    _, _, bag = ros_run
+    u = by_name(bag["/exo_controller/effort_command"], "effort", JOINTS)
+    applied = by_name(bag["/joint_states"], "effort", JOINTS)
+    np.testing.assert_allclose(applied[1:], u[:-1], rtol=0, atol=0)
+
+
+def test_two_runs_are_identical(tmp_path):
+    domain = domain_id_for("lockstep-determinism")
+    first = experiment(tmp_path / "a", "afoftsmc", domain, "--duration", "1.0")
+    second = experiment(tmp_path / "b", "afoftsmc", domain, "--duration", "1.0")
+    assert first.returncode == 0 and second.returncode == 0, first.stderr + second.stderr
+    a = read_bag(tmp_path / "a" / f"afoftsmc_{CASE}")
+    b = read_bag(tmp_path / "b" / f"afoftsmc_{CASE}")
+    for topic, field in (("/joint_states", "position"), ("/exo_controller/effort_command", "effort")):
+        np.testing.assert_array_equal(by_name(a[topic], field, JOINTS), by_name(b[topic], field, JOINTS))
+
+
+def node_cmd(module, *args):
+    return [sys.executable, "-m", module, "--ros-args", *args]
+
+
+def test_params_file_and_overrides(tmp_path, ros_domain):
+    """-p overrides the params file: a 0.2 s run makes exactly 200 steps."""
+    env = ros_env(ros_domain)
+    cfg = config_dir()
+    with running(node_cmd("exo_reference.node", "--params-file", str(cfg / "reference.yaml")), env, tmp_path / "ref.log") as ref, \
+         running(node_cmd("exo_afoftsmc.controller_node", "--params-file", str(cfg / "csmc.yaml"),
+                          "-p", "csmc.q_c:=80.0"), env, tmp_path / "ctl.log") as ctl, \
+         running(node_cmd("exo_plant_sim.node", "--params-file", str(cfg / "plant_sim.yaml"),
+                          "-p", "duration:=0.2"), env, tmp_path / "plant.log") as plant:
+        assert plant.wait(timeout=120) == 0, read_log(plant)
+        assert "finished 200 steps" in read_log(plant)
+        assert "csmc controller" in read_log(ctl)
+        stop(ctl)
+        stop(ref)
+
+
+@pytest.mark.parametrize("module,params_file,override,name,rule", [
+    ("exo_afoftsmc.controller_node", "afoftsmc.yaml", "afoftsmc.alpha:=1.5", "afoftsmc.alpha", "[0.0, 1.0]"),
+    ("exo_afoftsmc.controller_node", "afoftsmc.yaml", "afoftsmc.beta_q:=2", "beta", "odd"),
+    ("exo_afoftsmc.controller_node", "afoftsmc.yaml", "afoftsmc.sigma:=[2000.0, 0.6]", "sigma", "1 - sigma*dt"),
+    ("exo_afoftsmc.controller_node", "csmc.yaml", "controller_type:=pid", "controller_type", "one of"),
+    ("exo_afoftsmc.controller_node", "csmc.yaml", "csmc.bogus:=1.0", "csmc.bogus", "unknown"),
+    ("exo_plant_sim.node", "plant_sim.yaml", "substeps:=0", "substeps", "[1, 1000]"),
+    ("exo_plant_sim.node", "plant_sim.yaml", "damping:=[1.0]", "damping", "list of 2"),
+    ("exo_reference.node", "reference.yaml", "gait.harmonics:=0", "gait.harmonics", "[1, 200]"),
+])
+def test_bad_parameter_exits_nonzero_naming_it(tmp_path, ros_domain, module, params_file, override, name, rule):
+    import subprocess
+    proc = subprocess.run(node_cmd(module, "--params-file", str(config_dir() / params_file), "-p", override),
+                          env=ros_env(ros_domain), capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    text = proc.stdout + proc.stderr
+    assert name in text and rule in text, text
+    assert "Traceback" not in text, text

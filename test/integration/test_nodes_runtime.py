@@ -1,0 +1,105 @@
+"""Run-time parameter changes on the running controller, and the real-time mode."""
+from __future__ import annotations
+
+import re
+import sys
+import time
+
+import numpy as np
+import pytest
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+
+from exo_afoftsmc import ros_io
+from exo_afoftsmc.config_files import config_dir
+from helpers import call_service, read_log, ros_env, running, stop, test_node, wait_for_line
+
+JOINTS = ["hip_flexion_r", "knee_flexion_r"]
+
+
+def node_cmd(module, *args):
+    return [sys.executable, "-m", module, "--ros-args", *args]
+
+
+def set_params(node, **values):
+    req = SetParameters.Request()
+    req.parameters = [Parameter(k.replace("__", "."), value=v).to_parameter_msg() for k, v in values.items()]
+    return call_service(node, SetParameters, "/exo_controller/set_parameters", req).results
+
+
+def test_runtime_gain_change_applies_next_step_and_bad_one_is_refused(tmp_path, ros_domain):
+    """s = c1 e1 + e2 (CSMC surface, eq 50) recomputed from the published internals must use
+    the new c after the change, and the old c before it."""
+    env = ros_env(ros_domain)
+    cfg = config_dir()
+    with test_node("probe", ros_domain) as probe, \
+         running(node_cmd("exo_reference.node", "--params-file", str(cfg / "reference.yaml"),
+                          "-p", "duration:=60.1"), env, tmp_path / "ref.log") as ref, \
+         running(node_cmd("exo_afoftsmc.controller_node", "--params-file", str(cfg / "csmc.yaml")),
+                 env, tmp_path / "ctl.log") as ctl, \
+         running(node_cmd("exo_plant_sim.node", "--params-file", str(cfg / "plant_sim.yaml"),
+                          "-p", "duration:=60.0",
+                          "-p", "initial_offset:=[0.05, 0.05]"), env, tmp_path / "plant.log") as plant:
+        got: list[JointState] = []
+        probe.create_subscription(JointState, ros_io.INTERNALS_TOPIC, got.append, ros_io.LOOP_QOS)
+        from rclpy.executors import SingleThreadedExecutor
+        ex = SingleThreadedExecutor(context=probe.context)
+        ex.add_node(probe)
+        deadline = time.monotonic() + 120
+        while len(got) < 200 and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.1)
+        ex.remove_node(probe)
+        assert len(got) >= 200, read_log(plant) + read_log(ctl)
+
+        bad = set_params(probe, csmc__q_c=-5.0)
+        assert not bad[0].successful and "csmc.q_c" in bad[0].reason
+        bad = set_params(probe, csmc__eps_c=[0.01])
+        assert not bad[0].successful and "csmc.eps_c" in bad[0].reason
+        ro = set_params(probe, controller_type="afoftsmc")
+        assert not ro[0].successful
+        ok = set_params(probe, csmc__c=[40.0, 30.0])
+        assert ok[0].successful, ok[0].reason
+
+        ex.add_node(probe)
+        n_before = len(got)
+        while len(got) < n_before + 300 and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.1)
+        ex.remove_node(probe)
+        ex.shutdown()
+        assert plant.poll() is None, "plant stopped: a bad change disturbed the loop?\n" + read_log(plant)
+        stop(plant)
+        stop(ctl)
+        stop(ref)
+
+    names = list(got[0].name)
+    col = lambda g: [names.index(f"{g}/{j}") for j in JOINTS]  # noqa: E731
+    vals = np.array([m.position for m in got])
+    e1, e2, s = vals[:, col("e1")], vals[:, col("e2")], vals[:, col("s")]
+    old = np.allclose(s, np.array([15.0, 10.0]) * e1 + e2, rtol=1e-9, atol=1e-12)
+    assert not old  # the change must have taken effect
+    is_new = np.all(np.isclose(s, np.array([40.0, 30.0]) * e1 + e2, rtol=1e-9, atol=1e-12), axis=1)
+    is_old = np.all(np.isclose(s, np.array([15.0, 10.0]) * e1 + e2, rtol=1e-9, atol=1e-12), axis=1)
+    switch = int(np.argmax(is_new))
+    assert switch > 0 and np.all(is_old[:switch]) and np.all(is_new[switch:])
+    assert "new gains applied" in read_log(tmp_path / "ctl.log")
+
+
+def test_realtime_mode_runs_5_s_and_reports_deadline_misses(tmp_path, ros_domain):
+    env = ros_env(ros_domain)
+    cfg = config_dir()
+    with running(node_cmd("exo_reference.node", "--params-file", str(cfg / "reference.yaml"),
+                          "-p", "use_sim_time:=false", "-p", "duration:=5.2"), env, tmp_path / "ref.log") as ref, \
+         running(node_cmd("exo_afoftsmc.controller_node", "--params-file", str(cfg / "afoftsmc.yaml"),
+                          "-p", "use_sim_time:=false"), env, tmp_path / "ctl.log") as ctl, \
+         running(node_cmd("exo_plant_sim.node", "--params-file", str(cfg / "plant_sim.yaml"),
+                          "-p", "time_mode:=realtime", "-p", "duration:=5.0"), env, tmp_path / "plant.log") as plant:
+        assert plant.wait(timeout=180) == 0, read_log(plant)
+        stop(ctl)
+        stop(ref)
+    log = read_log(tmp_path / "plant.log")
+    assert "finished 5000 steps" in log
+    missed = int(re.search(r"'missed_periods': (\d+)", log).group(1))
+    print(f"realtime: {missed} missed periods of 5000 ({missed / 50:.2f} %)")
+    print(re.search(r"latency_us_p50': [0-9.]+, 'latency_us_p99': [0-9.]+, 'latency_us_max': [0-9.]+", log).group(0))
+    assert missed < 0.5 * 5000
