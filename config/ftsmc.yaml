@@ -5,6 +5,7 @@ exo_controller:
     controller_type: ftsmc
     trigger: state                 # state: answer each state | timer: own 1 kHz timer
     publish_internals: true
+    recorders: 0                   # wait for this many extra subscribers on each output
     joint_names: [hip_flexion_r, knee_flexion_r]
     dt: 0.001
     model:

@@ -25,6 +25,7 @@ exo_plant_sim:
     initial_offset: [0.0, 0.0]
     time_mode: lockstep            # lockstep (simulated time) | realtime
     min_subscribers: 1             # start once /joint_states has this many subscribers
+    clock_subscribers: 0           # ... and /clock this many
     autostart: true
     resend_period: 1.0
     command_timeout: 10.0

@@ -51,6 +51,8 @@ CONTROLLER_NODE_PARAMS = CONTROLLER_PARAMS + [
     ParamSpec("trigger", "state", "state: answer every joint state | timer: own 1 kHz timer on the latest state",
               choices=("state", "timer")),
     ParamSpec("publish_internals", True, "publish the law's internals every step"),
+    ParamSpec("recorders", 0, "listen to states only once each output topic has this many "
+              "subscribers besides the plant (so a recorder misses nothing)", 0, 100),
 ]
 
 

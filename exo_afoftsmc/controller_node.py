@@ -25,7 +25,7 @@ from exo_reference.trajectory import TrajectorySampler
 
 NODE_PARAMS = CONTROLLER_NODE_PARAMS
 #: what cannot change while running (the law's structure); gains can.
-_READ_ONLY = ("controller_type", "joint_names", "dt", "trigger", "publish_internals",
+_READ_ONLY = ("controller_type", "joint_names", "dt", "trigger", "publish_internals", "recorders",
               "afoftsmc.memory", "afoftsmc.lambda") + tuple(
     s.name for s in CONTROLLER_PARAMS if s.name.startswith("model."))
 _CORE = tuple(s.name for s in CONTROLLER_PARAMS)
@@ -82,7 +82,10 @@ class ControllerNode(Node):
     def try_ready(self) -> None:
         """Listen to states only once the reference is here and the command topic is matched,
         so the first state is answered and the answer is delivered."""
-        if self.sampler is None or self.pub_cmd.get_subscription_count() < 1:
+        r = self.p["recorders"]
+        if (self.sampler is None or self.pub_cmd.get_subscription_count() < 1 + r
+                or self.pub_group.get_subscription_count() < r
+                or (self.p["publish_internals"] and self.pub_internals.get_subscription_count() < r)):
             return
         self._ready_timer.cancel()
         self.state_sub = self.create_subscription(JointState, ros_io.STATE_TOPIC, self.on_state,

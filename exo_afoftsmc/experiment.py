@@ -87,12 +87,14 @@ def _ros_args(role: str, spec: RunSpec) -> list[str]:
         if spec.duration:
             args += ["-p", f"duration:={spec.duration + 0.1}"]
     elif role == "controller":
-        args += ["--params-file", str(cfg / f"{spec.controller}.yaml")]
+        args += ["--params-file", str(cfg / f"{spec.controller}.yaml"),
+                 "-p", f"recorders:={1 if spec.record else 0}"]
     elif role == "plant":
         args += ["--params-file", str(cfg / "plant_sim.yaml"),
                  "--params-file", str(case_file(spec.case)),
                  "-p", f"time_mode:={spec.time_mode}",
-                 "-p", f"min_subscribers:={2 if spec.record else 1}"]
+                 "-p", f"min_subscribers:={2 if spec.record else 1}",
+                 "-p", f"clock_subscribers:={(3 if sim else 1) if spec.record else 0}"]
         if spec.duration:
             args += ["-p", f"duration:={spec.duration}"]
     if role in ("reference", "controller", "recorder"):
@@ -233,6 +235,7 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
                          "plant:disturbance=none or controller:afoftsmc.memory=300")
     ap.add_argument("--no-record", action="store_true", help="do not record a bag (no report)")
     ap.add_argument("--no-figures", action="store_true", help="report tables only")
+    ap.add_argument("--no-report", action="store_true", help="record the bags, do not analyse them")
     dom = ap.add_mutually_exclusive_group()
     dom.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the run's nodes")
     dom.add_argument("--isolated", action="store_true",
@@ -289,7 +292,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         if spec.record:
             write_run_info(spec)
         print(f"exo_experiment: {spec.name} done in {time.monotonic() - t0:.1f} s wall", flush=True)
-    if not args.no_record:
+    if not (args.no_record or args.no_report):
         _analyse([s.bag for s in specs], out, not args.no_figures)
 
 

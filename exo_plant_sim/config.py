@@ -51,6 +51,7 @@ PLANT_NODE_PARAMS = PLANT_PARAMS + [
     ParamSpec("time_mode", "lockstep", "lockstep (simulated time) | realtime (1 kHz wall timer)",
               choices=("lockstep", "realtime")),
     ParamSpec("min_subscribers", 1, "start once /joint_states has this many subscribers", 0, 1000),
+    ParamSpec("clock_subscribers", 0, "... and /clock this many (recorder and sim-time nodes)", 0, 1000),
     ParamSpec("autostart", True, "start when matched; false: wait for the ~/start service"),
     ParamSpec("resend_period", 1.0, "lockstep: re-send the state if no command after this [s wall]",
               0.01, 3600.0),

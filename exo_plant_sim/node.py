@@ -98,7 +98,8 @@ class PlantSimNode(Node):
     def try_start(self) -> None:
         if self.running or self.plant is None or not self._start_requested:
             return
-        if self.pub_state.get_subscription_count() < self.p["min_subscribers"]:
+        if (self.pub_state.get_subscription_count() < self.p["min_subscribers"]
+                or self.pub_clock.get_subscription_count() < self.p["clock_subscribers"]):
             return
         self._start_timer.cancel()
         self.running = True

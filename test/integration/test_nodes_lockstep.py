@@ -23,7 +23,7 @@ JOINTS = ["hip_flexion_r", "knee_flexion_r"]
 def experiment(out, controller, domain, *extra):
     import subprocess
     cmd = [sys.executable, "-m", "exo_afoftsmc.experiment", "--controller", controller,
-           "--case", CASE, "--output", str(out), "--domain-id", str(domain), "--no-figures", *extra]
+           "--case", CASE, "--output", str(out), "--domain-id", str(domain), "--no-report", *extra]
     return subprocess.run(cmd, env=ros_env(domain), capture_output=True, text=True, timeout=600)
 
 
