@@ -32,6 +32,8 @@ _CORE = tuple(s.name for s in CONTROLLER_PARAMS)
 
 
 class ControllerNode(Node):
+    prog = "exo_controller"
+
     def __init__(self) -> None:
         super().__init__("exo_controller")
         self.p = ros_io.declare_parameters(self, NODE_PARAMS, read_only=_READ_ONLY)
@@ -198,7 +200,7 @@ class ControllerNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    raise SystemExit(ros_io.run_node(ControllerNode, args))
+    raise SystemExit(ros_io.run_node(ControllerNode, args, NODE_PARAMS, __doc__))
 
 
 if __name__ == "__main__":

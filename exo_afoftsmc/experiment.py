@@ -209,8 +209,10 @@ def write_run_info(spec: RunSpec) -> None:
     (spec.bag / "run.yaml").write_text(yaml.safe_dump(info, sort_keys=False))
 
 
-def ros_environment(domain_id: int | None) -> dict[str, str]:
+def ros_environment(domain_id: int | None, run_id: str) -> dict[str, str]:
+    """The nodes' environment; ``EXO_RUN_ID`` marks every process of this experiment."""
     env = dict(os.environ)
+    env["EXO_RUN_ID"] = run_id
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env["PYTHONUNBUFFERED"] = "1"
     env["RCUTILS_COLORIZED_OUTPUT"] = "0"
@@ -266,7 +268,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     case = Path(args.case).stem if Path(args.case).suffix else args.case
     domain = args.domain_id if args.domain_id is not None else (
         1 + os.getpid() % 100 if args.isolated else None)
-    env = ros_environment(domain)
+    env = ros_environment(domain, str(out.resolve()))
     out.mkdir(parents=True, exist_ok=True)
     specs = [RunSpec(c, case, out, args.duration, args.gait, args.time_mode, not args.no_record,
                      args.overrides) for c in controllers]

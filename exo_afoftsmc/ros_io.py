@@ -294,13 +294,35 @@ def spin(executor, done=None, timeout_sec: float = 0.1) -> None:
         executor.spin_once(timeout_sec=timeout_sec)
 
 
-def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+def usage(prog: str, doc: str, specs: Iterable[ParamSpec]) -> str:
+    """``--help`` text: what the node does and its parameters with defaults and rules."""
+    lines = [f"usage: {prog} [--ros-args --params-file FILE] [--ros-args -p NAME:=VALUE ...]", "",
+             (doc or "").strip(), "", "parameters:"]
+    for s in specs:
+        rule = _rule_text(s)
+        lines.append(f"  {s.name} = {s.default!r}  ({rule})\n      {s.description}")
+    return "\n".join(lines)
+
+
+def wants_help(args: Sequence[str]) -> bool:
+    head = list(args)[1:]
+    if "--ros-args" in head:
+        head = head[:head.index("--ros-args")]
+    return "-h" in head or "--help" in head
+
+
+def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
+             specs: Iterable[ParamSpec] = (), doc: str = "") -> int:
     """The Jazzy main form: init, build, spin, clean shutdown.
 
     A node may end its own run by completing ``node.done`` (an rclpy Future) with an exit code.
     Exit code 0 on a clean stop, 2 if the node refused its parameters, 1 on another error
-    (its message goes to stderr)."""
-    rclpy.init(args=list(sys.argv if args is None else args))
+    (its message goes to stderr). ``--help`` prints the parameters and exits 0."""
+    argv = list(sys.argv if args is None else args)
+    if wants_help(argv):
+        print(usage(getattr(factory, "prog", factory.__name__), doc, specs))
+        return 0
+    rclpy.init(args=argv)
     node = None
     code = 0
     executor = make_executor()

@@ -28,6 +28,8 @@ _READ_ONLY = tuple(s.name for s in NODE_PARAMS)
 
 
 class PlantSimNode(Node):
+    prog = "exo_plant_sim"
+
     def __init__(self) -> None:
         super().__init__("exo_plant_sim")
         p = ros_io.declare_parameters(self, NODE_PARAMS, read_only=_READ_ONLY)
@@ -239,7 +241,7 @@ class PlantSimNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    raise SystemExit(ros_io.run_node(PlantSimNode, args))
+    raise SystemExit(ros_io.run_node(PlantSimNode, args, NODE_PARAMS, __doc__))
 
 
 if __name__ == "__main__":

@@ -14,6 +14,8 @@ from exo_reference.trajectory import sample_points
 
 
 class ReferenceNode(Node):
+    prog = "exo_reference"
+
     def __init__(self) -> None:
         super().__init__("exo_reference")
         p = ros_io.declare_parameters(self, REFERENCE_NODE_PARAMS,
@@ -59,7 +61,7 @@ class ReferenceNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    raise SystemExit(ros_io.run_node(ReferenceNode, args))
+    raise SystemExit(ros_io.run_node(ReferenceNode, args, REFERENCE_NODE_PARAMS, __doc__))
 
 
 if __name__ == "__main__":
