@@ -2,7 +2,7 @@
 #
 #   make venv    create .venv (Python 3.11) and `pip install -e '.[test]'` into it
 #   make test    run the whole test suite (fails on any failure, and when no test is collected)
-#   make demo    run a demo (for now the offline closed loop, exo_offline)
+#   make demo    the main job: offline table, then the ROS closed loop of each controller, recorded and analysed
 #   make bench   run bench/run.py when it exists
 #   make clean   remove build outputs and caches (keeps .venv); `make distclean` removes .venv too
 
@@ -69,8 +69,16 @@ test: venv
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; \
 	exit $$rc
 
+# The main job: the offline table for the three standard cases, then the full ROS closed loop
+# (recorder, reference, controller, plant as separate processes) for each controller on the
+# paper-like case, recorded to bags/demo/<controller>_<case>/ and analysed into bags/demo/report.md.
+DEMO_CASE ?= mismatch_offset
 demo: venv
-	"$(VENV)/bin/exo_offline" $(DEMO_ARGS)
+	"$(VENV)/bin/exo_offline" --case all
+	rm -rf bags/demo
+	"$(VENV)/bin/exo_experiment" --compare afoftsmc csmc ftsmc --case $(DEMO_CASE) \
+	  --output bags/demo --isolated $(DEMO_ARGS)
+	@echo "make demo: report in bags/demo/report.md (figures beside it)"
 
 bench: venv
 	@if [ -f bench/run.py ]; then "$(PY)" bench/run.py $(BENCH_ARGS); \
