@@ -27,3 +27,12 @@ class InputError(ExoError, ValueError):
         self.source = source
         self.problem = problem
         super().__init__(f"{source}: {problem}")
+
+
+class BagError(ExoError):
+    """A bag cannot be written, read or repaired (``where`` is the bag path or topic)."""
+
+    def __init__(self, where: object, problem: str) -> None:
+        self.where = str(where)
+        self.problem = problem
+        super().__init__(f"{self.where}: {problem}")

@@ -1,0 +1,206 @@
+"""Helpers for launch-free integration tests: isolated ROS environments and node processes.
+
+Each test runs its processes in its own ``ROS_DOMAIN_ID`` (see :func:`domain_id_for`) with
+discovery limited to localhost, so tests can run in parallel. Nothing here waits on
+wall-clock assumptions: every wait is for a condition, bounded by a generous timeout.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import uuid
+import zlib
+from pathlib import Path
+from typing import Callable, Iterator, Sequence
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DOMAIN_RANGE = (100, 199)
+STARTUP_TIMEOUT_S = 60.0
+STOP_TIMEOUT_S = 60.0
+
+
+def domain_id_for(name: str) -> int:
+    """A ROS domain id in [100, 199] from ``name`` (e.g. the test's node id) and this process.
+
+    The process id is mixed in so that two sessions running the same test at once do not
+    share a graph.
+    """
+    low, high = DOMAIN_RANGE
+    return low + zlib.crc32(f"{name}@{os.getpid()}".encode()) % (high - low + 1)
+
+
+def ros_env(domain_id: int, **extra: str) -> dict[str, str]:
+    """The current environment set up for an isolated ROS 2 graph and this repository."""
+    env = dict(os.environ)
+    env.update(
+        ROS_DOMAIN_ID=str(domain_id),
+        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+        PYTHONUNBUFFERED="1",
+        RCUTILS_COLORIZED_OUTPUT="0",
+        RCUTILS_LOGGING_BUFFERED_STREAM="0",
+        PYTHONPATH=os.pathsep.join(p for p in (str(REPO_ROOT), env.get("PYTHONPATH")) if p),
+    )
+    env.update(extra)
+    return env
+
+
+class Crosstalk(AssertionError):
+    """Messages from processes outside the test reached it (another run shares the domain)."""
+
+
+def unique_token() -> str:
+    """A short random token usable in ROS names (node names, markers in messages)."""
+    return uuid.uuid4().hex[:10]
+
+
+def python_main(module: str, *args: str) -> list[str]:
+    """Command running ``module.main()`` with this interpreter (no console script needed)."""
+    return [sys.executable, "-c", f"from {module} import main; main()", *args]
+
+
+def spawn(cmd: Sequence[str], env: dict[str, str], log_path: str | Path) -> subprocess.Popen:
+    """Starts ``cmd`` with stdout and stderr going to ``log_path`` (kept as ``proc.log_path``)."""
+    log_path = Path(log_path)
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(list(cmd), env=env, stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, cwd=str(REPO_ROOT),
+                                start_new_session=True)
+    proc.log_path = log_path  # type: ignore[attr-defined]
+    return proc
+
+
+def read_log(path_or_proc: str | Path | subprocess.Popen) -> str:
+    """The text logged so far by a process from :func:`spawn` (or any log file)."""
+    path = Path(getattr(path_or_proc, "log_path", path_or_proc))
+    return path.read_text(errors="replace") if path.exists() else ""
+
+
+def wait_until(condition: Callable[[], bool], timeout: float, what: str,
+               proc: subprocess.Popen | None = None, poll_s: float = 0.05) -> None:
+    """Waits for ``condition()``; fails on timeout, or early if ``proc`` exits meanwhile."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"process exited ({proc.returncode}) while waiting for {what}:"
+                                 f"\n{read_log(proc)[-4000:]}")
+        if time.monotonic() > deadline:
+            tail = read_log(proc)[-4000:] if proc is not None else ""
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}\n{tail}")
+        time.sleep(poll_s)
+
+
+def wait_for_line(path_or_proc: str | Path | subprocess.Popen, pattern: str,
+                  timeout: float = STARTUP_TIMEOUT_S) -> re.Match[str]:
+    """Waits until the log holds a line matching the regex ``pattern``; returns the match."""
+    regex = re.compile(pattern, re.MULTILINE)
+    proc = path_or_proc if isinstance(path_or_proc, subprocess.Popen) else None
+    found: list[re.Match[str]] = []
+
+    def matched() -> bool:
+        match = regex.search(read_log(path_or_proc))
+        if match:
+            found.append(match)
+        return match is not None
+
+    wait_until(matched, timeout, f"a log line matching {pattern!r}", proc)
+    return found[0]
+
+
+def stop(proc: subprocess.Popen, sig: int = signal.SIGINT,
+         timeout: float = STOP_TIMEOUT_S) -> int:
+    """Sends ``sig`` and waits for the exit code; kills the process and fails on timeout."""
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        return proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        raise AssertionError(f"process ignored signal {sig} for {timeout} s:\n"
+                             f"{read_log(proc)[-4000:]}") from None
+
+
+@contextlib.contextmanager
+def running(cmd: Sequence[str], env: dict[str, str], log_path: str | Path,
+            ) -> Iterator[subprocess.Popen]:
+    """:func:`spawn` as a context manager that never leaves the process behind."""
+    proc = spawn(cmd, env, log_path)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+@contextlib.contextmanager
+def test_node(name: str, domain_id: int) -> Iterator[object]:
+    """An rclpy node of the test process in its own context on ``domain_id``."""
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    node = rclpy.create_node(name, context=context)
+    try:
+        yield node
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+test_node.__test__ = False  # type: ignore[attr-defined]
+
+
+def wait_for_subscriber(node, publisher, node_name: str,
+                        timeout: float = STARTUP_TIMEOUT_S) -> None:
+    """Waits until ``node_name`` subscribes to the publisher's topic and every subscription
+    the graph shows on it is matched to ``publisher`` (so nothing published is missed)."""
+    topic = publisher.topic_name
+
+    def matched() -> bool:
+        infos = node.get_subscriptions_info_by_topic(topic)
+        ours = any(info.node_name == node_name.lstrip("/").split("/")[-1] for info in infos)
+        return ours and publisher.get_subscription_count() >= len(infos)
+
+    wait_until(matched, timeout, f"{node_name} to subscribe to {topic}")
+
+
+def call_service(node, srv_type, name: str, request=None, timeout: float = STARTUP_TIMEOUT_S):
+    """Calls a service from ``node`` (waiting for it to appear) and returns the response."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    client = node.create_client(srv_type, name)
+    try:
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise AssertionError(f"service {name} did not appear within {timeout} s")
+        future = client.call_async(request if request is not None else srv_type.Request())
+        executor = SingleThreadedExecutor(context=node.context)
+        executor.add_node(node)
+        try:
+            executor.spin_until_future_complete(future, timeout_sec=timeout)
+        finally:
+            executor.remove_node(node)
+            executor.shutdown()
+        if not future.done():
+            raise AssertionError(f"service {name} did not answer within {timeout} s")
+        return future.result()
+    finally:
+        node.destroy_client(client)
+
+
+def read_bag(path: str | Path) -> dict[str, list[object]]:
+    """Messages of a bag per topic, as ``(BagMessage, message object)`` pairs."""
+    from exo_afoftsmc.bag_io import read_messages
+
+    by_topic: dict[str, list[object]] = {}
+    for message, decoded in read_messages(path):
+        by_topic.setdefault(message.topic, []).append((message, decoded))
+    return by_topic
