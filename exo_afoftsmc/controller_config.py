@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
+from exo_afoftsmc.errors import ParameterError
 from exo_afoftsmc.param_spec import ParamSpec, resolve
 from exo_afoftsmc.sliding_mode import (CONTROLLER_TYPES, AfoftsmcConfig, ControlLaw, CsmcConfig,
                                        FtsmcConfig, LawConfigs, make_law)
@@ -56,20 +57,36 @@ CONTROLLER_NODE_PARAMS = CONTROLLER_PARAMS + [
 ]
 
 
+_ROS_NAME = {"beta": "beta_q/beta_p", "beta_q": "beta_q", "beta_p": "beta_p"}
+
+
+def _named(prefix: str, cls, **kwargs):
+    """Build a law config; a rule it breaks is reported under the ROS parameter name."""
+    try:
+        return cls(**kwargs)
+    except ParameterError as exc:
+        if exc.name == "dt":
+            raise
+        raise ParameterError(f"{prefix}.{_ROS_NAME.get(exc.name, exc.name)}", exc.rule,
+                             exc.value) from None
+
+
 def law_configs(p: Mapping[str, Any]) -> LawConfigs:
     dt = p["dt"]
     return LawConfigs(
-        afoftsmc=AfoftsmcConfig(
+        afoftsmc=_named(
+            "afoftsmc", AfoftsmcConfig,
             c1=tuple(p["afoftsmc.c1"]), c2=tuple(p["afoftsmc.c2"]), lam=p["afoftsmc.lambda"],
             beta_q=p["afoftsmc.beta_q"], beta_p=p["afoftsmc.beta_p"],
             epsilon=p["afoftsmc.epsilon"], m=p["afoftsmc.m"], delta=p["afoftsmc.delta"],
             sigma=tuple(p["afoftsmc.sigma"]), alpha=p["afoftsmc.alpha"],
             memory=p["afoftsmc.memory"], predict_fractional=p["afoftsmc.predict_fractional"],
             dt=dt),
-        csmc=CsmcConfig(c=tuple(p["csmc.c"]), eps_c=tuple(p["csmc.eps_c"]), q_c=p["csmc.q_c"], dt=dt),
-        ftsmc=FtsmcConfig(c1=tuple(p["ftsmc.c1"]), c2=tuple(p["ftsmc.c2"]), alpha=p["ftsmc.alpha"],
-                          eps_c=tuple(p["ftsmc.eps_c"]), q_c=p["ftsmc.q_c"],
-                          literal_eq51=p["ftsmc.literal_eq51"], dt=dt))
+        csmc=_named("csmc", CsmcConfig, c=tuple(p["csmc.c"]), eps_c=tuple(p["csmc.eps_c"]),
+                    q_c=p["csmc.q_c"], dt=dt),
+        ftsmc=_named("ftsmc", FtsmcConfig, c1=tuple(p["ftsmc.c1"]), c2=tuple(p["ftsmc.c2"]),
+                     alpha=p["ftsmc.alpha"], eps_c=tuple(p["ftsmc.eps_c"]), q_c=p["ftsmc.q_c"],
+                     literal_eq51=p["ftsmc.literal_eq51"], dt=dt))
 
 
 def nominal_model(p: Mapping[str, Any]) -> DiscreteModel:

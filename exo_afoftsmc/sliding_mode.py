@@ -186,7 +186,8 @@ class Afoftsmc(_DiscreteSmc):
     def reaching(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """P Q s − T P Φ sig^α(s) of the adaptive reaching law (eq 19); returns (it, P)."""
         cfg = self.config
-        p = -np.expm1(-np.abs(s / cfg.epsilon) ** (2.0 * cfg.m))
+        ratio = np.minimum(np.abs(s / cfg.epsilon), 1e6)
+        p = -np.expm1(-ratio ** (2.0 * cfg.m))
         phi = cfg.delta * np.abs(s)
         return p * self.q * s - cfg.dt * p * phi * sig(s, cfg.alpha), p
 

@@ -16,7 +16,7 @@ GAIT_PARAMS = [
               0.0, 100.0),
     ParamSpec("gait.harmonics", 10, "Fourier harmonics of the periodic fit", 1, 200),
     ParamSpec("gait.cadence_scale", 1.0, "cadence factor (1.2 = 20 % faster)", 0.05, 10.0),
-    ParamSpec("gait.rom_scale", 1.0, "range-of-motion factor about the cycle mean", 0.0, 5.0),
+    ParamSpec("gait.rom_scale", 1.0, "range-of-motion factor about the cycle mean", 0.01, 5.0),
     ParamSpec("gait.ramp_time", 0.0, "smooth ramp-in from standing [s] (0 = none)", 0.0, 600.0),
     ParamSpec("gait.phase", 0.0, "gait-cycle phase at t = 0 (0 = right heel strike)", 0.0, 0.999999),
     ParamSpec("dt", 0.001, "control period T [s]", 1e-5, 0.1),
