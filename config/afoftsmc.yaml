@@ -7,6 +7,16 @@ exo_controller:
     trigger: state                 # state: answer each state | timer: own 1 kHz timer
     publish_internals: true
     recorders: 0                   # wait for this many extra subscribers on each output
+    # Safety (README "Safety"). The paper reports no saturation, so its scenario runs without
+    # torque limits: set torque_limit (and a rate limit) for hardware.
+    torque_limit: [.inf, .inf]     # N·m
+    torque_rate_limit: [.inf, .inf]
+    soft_lower: [-0.60, -0.08]     # range-of-motion guard [rad]
+    soft_upper: [2.00, 2.30]
+    velocity_limit: [8.0, 12.0]    # rad/s
+    safe_torque: zero              # zero | damping
+    state_timeout: 0.05            # s, real time only
+    recovery: auto                 # auto | manual
     joint_names: [hip_flexion_r, knee_flexion_r]
     dt: 0.001
     model:

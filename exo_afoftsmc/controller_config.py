@@ -4,14 +4,30 @@ Defaults are the paper's section 3.4; the values the paper leaves open (GL memor
 baselines' q_c) have documented defaults (README, "Choices the paper leaves open")."""
 from __future__ import annotations
 
+import math
 from typing import Any, Mapping
 
 from exo_afoftsmc.errors import ParameterError
 from exo_afoftsmc.param_spec import ParamSpec, resolve
+from exo_afoftsmc.safety import SAFE_TORQUES, SafeController, SafetyConfig, SafetyFilter
 from exo_afoftsmc.sliding_mode import (CONTROLLER_TYPES, AfoftsmcConfig, ControlLaw, CsmcConfig,
                                        FtsmcConfig, LawConfigs, make_law)
 from exo_plant_sim.config import JOINT_NAMES, LEG_PARAMS, leg_params
 from exo_plant_sim.dynamics import DISCRETIZATIONS, DiscreteModel, DiscreteModelConfig
+
+SAFETY_PARAMS = [
+    ParamSpec("torque_limit", [120.0, 80.0], "torque saturation per joint [N·m] (.inf = none)"),
+    ParamSpec("torque_rate_limit", [math.inf, math.inf], "torque rate limit per joint [N·m/s] (.inf = none)"),
+    ParamSpec("soft_lower", [-0.60, -0.08], "range-of-motion guard, lower soft limits [rad]"),
+    ParamSpec("soft_upper", [2.00, 2.30], "range-of-motion guard, upper soft limits [rad]"),
+    ParamSpec("guard_horizon", 0.05, "the guard acts on q + q̇·horizon [s]", 0.0, 1.0),
+    ParamSpec("guard_stiffness", [200.0, 100.0], "guard spring back into range [N·m/rad]"),
+    ParamSpec("guard_damping", [10.0, 5.0], "guard damping [N·m·s/rad]"),
+    ParamSpec("velocity_limit", [8.0, 12.0], "velocity guard threshold [rad/s] (.inf = none)"),
+    ParamSpec("velocity_damping", [5.0, 3.0], "velocity guard damping above the threshold [N·m·s/rad]"),
+    ParamSpec("safe_torque", "zero", "safe torque: zero | damping (−safe_damping·q̇)", choices=SAFE_TORQUES),
+    ParamSpec("safe_damping", [2.0, 1.0], "damping of the safe torque [N·m·s/rad]"),
+]
 
 _MODEL = [ParamSpec("model." + s.name.split(".", 1)[1], s.default,
                     "nominal model: " + s.description, s.low, s.high) for s in LEG_PARAMS]
@@ -45,6 +61,7 @@ CONTROLLER_PARAMS = [
     ParamSpec("ftsmc.eps_c", [0.01, 0.01], "switching gain ε_c (eq 51)"),
     ParamSpec("ftsmc.q_c", 50.0, "Gao reaching-law rate q_c (not given)", 0.0, 1e6),
     ParamSpec("ftsmc.literal_eq51", False, "use eq (51) as printed (unstable) instead of the corrected form"),
+    *SAFETY_PARAMS,
 ]
 
 #: The exo_controller node's full table: the core parameters plus the node-only ones.
@@ -54,6 +71,14 @@ CONTROLLER_NODE_PARAMS = CONTROLLER_PARAMS + [
     ParamSpec("publish_internals", True, "publish the law's internals every step"),
     ParamSpec("recorders", 0, "listen to states only once each output topic has this many "
               "subscribers besides the plant (so a recorder misses nothing)", 0, 100),
+    ParamSpec("state_timeout", 0.05, "real time (use_sim_time false): joint states older than "
+              "this [s] make the controller command the safe torque", 0.0005, 60.0),
+    ParamSpec("recovery", "auto", "after a stale-state or e-stop fault: auto (resume when data "
+              "returns / e-stop clears) | manual (only after ~/enable true)", choices=("auto", "manual")),
+    ParamSpec("start_enabled", True, "start enabled (else wait for ~/enable true)"),
+    ParamSpec("time_jump_threshold", 0.1, "a state stamped this much [s] before the last one is "
+              "a time reset (memory cleared), a smaller step back is rejected as out of order",
+              0.0, 3600.0),
 ]
 
 
@@ -94,6 +119,19 @@ def nominal_model(p: Mapping[str, Any]) -> DiscreteModel:
     params = leg_params({**legs})
     return DiscreteModel(DiscreteModelConfig(dt=p["dt"], method=p["model.discretization"],
                                              params=params))
+
+
+def safety_config(p: Mapping[str, Any]) -> SafetyConfig:
+    names = [s.name for s in SAFETY_PARAMS]
+    return SafetyConfig(**{n: tuple(p[n]) if isinstance(p[n], list) else p[n] for n in names},
+                        dt=p["dt"])
+
+
+def build_controller(overrides: Mapping[str, Any] | None = None) -> SafeController:
+    """The law followed by its safety filter, as the controller node runs it."""
+    p = resolve(CONTROLLER_PARAMS, overrides)
+    law = make_law(p["controller_type"], nominal_model(p), law_configs(p))
+    return SafeController(law, SafetyFilter(safety_config(p)))
 
 
 def build_law(overrides: Mapping[str, Any] | None = None) -> ControlLaw:

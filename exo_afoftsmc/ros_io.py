@@ -41,6 +41,7 @@ INTERNALS_TOPIC = "/exo_controller/internals"
 REFERENCE_TOPIC = "/exo_reference/joint_trajectory"
 SAMPLED_REFERENCE_TOPIC = "/exo_reference/joint_reference"
 CLOCK_TOPIC = "/clock"
+ESTOP_TOPIC = "/exo/estop"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 
 _OK, _WARN, _ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR

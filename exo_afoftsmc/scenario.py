@@ -24,7 +24,7 @@ from typing import Any, Iterable, Mapping
 from exo_afoftsmc.closed_loop import RunResult, run
 from exo_afoftsmc.config_files import (case_file, config_dir, node_parameters, read_yaml,
                                        resolve_file)
-from exo_afoftsmc.controller_config import CONTROLLER_NODE_PARAMS, CONTROLLER_PARAMS, build_law
+from exo_afoftsmc.controller_config import CONTROLLER_NODE_PARAMS, CONTROLLER_PARAMS, build_controller
 from exo_afoftsmc.errors import InputError, ParameterError
 from exo_afoftsmc.param_spec import ParamSpec
 from exo_afoftsmc.sliding_mode import ControlLaw
@@ -98,7 +98,7 @@ class Scenario:
     def check(self) -> None:
         """Build the configs (not the gait fit) so that rules across parameters, e.g. β odd/odd
         or 0 < 1 − σT < 1, fail here rather than at the first run (ParameterError)."""
-        build_law(self.core("controller"))
+        build_controller(self.core("controller"))
         plant_config(self.core("plant"))
         gait_config(self.core("reference"))
 
@@ -106,7 +106,7 @@ class Scenario:
         """(gait, law, plant, steps): the plant starts at x_d(0) + ``initial_offset``
         (or at its explicit initial state when ``start_on_reference`` is false)."""
         gait = GaitReference(gait_config(self.core("reference")))
-        law = build_law(self.core("controller"))
+        law = build_controller(self.core("controller"))
         plant_p = self.core("plant")
         x0 = initial_state(plant_p, gait.sample(0.0).x_d)
         plant = Plant(plant_config(plant_p), x0)

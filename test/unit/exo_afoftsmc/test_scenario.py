@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from exo_afoftsmc import offline
+from exo_afoftsmc.closed_loop import run
 from exo_afoftsmc.errors import InputError, ParameterError
 from exo_afoftsmc.scenario import Scenario, load_scenario
 
@@ -267,16 +268,21 @@ def test_offline_console_script_exits_2_on_bad_arguments():
     assert proc.stderr.startswith("exo_offline: error:")
 
 
-def test_offline_reports_a_failed_run_and_exits_1():
+def test_a_diverging_law_never_reaches_the_plant_with_a_non_finite_torque():
     """δ = 1e9 with ε = 1e-6 makes P ≈ 1 and T P δ|s|^(1+α) ≫ |s|: the reaching law overshoots
-    more every step and the torque leaves the floats, which the plant refuses."""
+    more every step until its torque leaves the floats; the safety filter (with torque limits
+    set) must keep every torque the plant sees finite and within the limits."""
+    scenario = load_scenario("afoftsmc", "nominal", duration=0.3, overrides={
+        "controller": {"afoftsmc.delta": 1e9, "afoftsmc.epsilon": 1.0e-6,
+                       "torque_limit": [120.0, 80.0]}})
+    gait, law, plant, steps = scenario.build()
     with np.errstate(all="ignore"):
-        code, out, err = run_main(["--compare", "afoftsmc", "csmc", "--case", "nominal",
-                                   "--duration", "0.3", "-p", "controller:afoftsmc.delta=1e9",
-                                   "-p", "controller:afoftsmc.epsilon=1.0e-6"])
-    assert code == 1 and err == ""
-    assert "afoftsmc: run failed: plant: torque must be 2 finite numbers" in out
-    assert any(line.startswith("| csmc") for line in out.splitlines())
+        result = run(gait, law, plant, steps)
+    assert np.all(np.isfinite(result.u_applied))
+    assert np.all(np.abs(result.u_applied) <= np.array([120.0, 80.0]))
+    assert law.safety.counts["saturation"].sum() > 0
+    raw = result.signal("u")
+    assert np.any(~np.isfinite(raw) | (np.abs(raw) > 1e3)), "the law itself should run away here"
 
 
 def test_parse_override_reads_values_as_yaml_and_numbers_in_e_notation():
