@@ -24,8 +24,10 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from exo_afoftsmc.errors import ExoError, InputError, ParameterError
 from exo_afoftsmc.param_spec import ParamSpec
 
-#: Reliable, deep enough that a lockstep loop never drops (every message is answered).
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+#: Reliable and deep: a writer drops samples a slow reader has not acknowledged once its
+#: history is full, so the depth (10 s at 1 kHz) is what lets a recorder fall behind under
+#: load without losing anything.
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 #: Latched: late joiners get the last message (the reference trajectory).
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
