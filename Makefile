@@ -58,7 +58,7 @@ $(STAMP): $(STAMP_DEPS)
 	  echo "make venv: $(VENV) is not a Python 3.11 venv; run 'make distclean' and retry" >&2; \
 	  exit 1; }
 	"$(PY)" -m pip install --disable-pip-version-check --progress-bar off \
-	  --use-pep517 -e '.[test]'
+	  --use-pep517 -e '.[test,opensim]'
 	@# Keep colcon (which crawls the repo with --base-paths .) out of run outputs and setuptools'
 	@# build dir; both are git-ignored. .venv is skipped by colcon as a hidden directory.
 	@mkdir -p bags build && touch bags/COLCON_IGNORE build/COLCON_IGNORE

@@ -74,7 +74,8 @@ setup(
     packages=find_packages(
         include=['exo_afoftsmc', 'exo_afoftsmc.*', 'exo_plant_sim', 'exo_plant_sim.*',
                  'exo_reference', 'exo_reference.*']),
-    package_data={'exo_reference': ['data/*.csv', 'data/*.mot', 'data/*.md']},
+    package_data={'exo_reference': ['data/*.csv', 'data/*.mot', 'data/*.md'],
+                  'exo_plant_sim': ['data/*.osim', 'data/*.md']},
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE_NAME}']),
         (f'share/{PACKAGE_NAME}', ['package.xml']),
@@ -92,6 +93,9 @@ setup(
     extras_require={
         # colcon is here because test/integration/test_packaging.py builds the tree with it.
         'test': ['pytest', 'hypothesis', 'pytest-timeout', 'colcon-common-extensions'],
+        # The OpenSim plant backend (plant parameter model: opensim, case `opensim`); its
+        # Python API is a self-contained cp311 wheel, no system libraries needed.
+        'opensim': ['opensim==4.6'],
     },
     zip_safe=False,
     entry_points={

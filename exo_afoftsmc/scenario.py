@@ -28,7 +28,8 @@ from exo_afoftsmc.controller_config import CONTROLLER_NODE_PARAMS, CONTROLLER_PA
 from exo_afoftsmc.errors import InputError, ParameterError
 from exo_afoftsmc.param_spec import ParamSpec
 from exo_afoftsmc.sliding_mode import ControlLaw
-from exo_plant_sim.config import PLANT_NODE_PARAMS, PLANT_PARAMS, initial_state, plant_config
+from exo_plant_sim.config import (PLANT_NODE_PARAMS, PLANT_PARAMS, initial_state, make_plant,
+                                  plant_config)
 from exo_plant_sim.plant import Plant
 from exo_reference.config import GAIT_PARAMS, REFERENCE_NODE_PARAMS, gait_config
 from exo_reference.gait import GaitReference
@@ -109,7 +110,7 @@ class Scenario:
         law = build_controller(self.core("controller"))
         plant_p = self.core("plant")
         x0 = initial_state(plant_p, gait.sample(0.0).x_d)
-        plant = Plant(plant_config(plant_p), x0)
+        plant = make_plant(plant_p, x0)
         return gait, law, plant, self.steps
 
     def run(self) -> RunResult:

@@ -6,13 +6,22 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from exo_afoftsmc.errors import InputError
+from exo_afoftsmc.errors import InputError, ParameterError
 from exo_afoftsmc.param_spec import ParamSpec, resolve
 from exo_plant_sim.disturbance import DISTURBANCE_KINDS, DisturbanceConfig
 from exo_plant_sim.dynamics import LegParams
-from exo_plant_sim.plant import PlantConfig
+from exo_plant_sim.opensim_plant import DEFAULT_MODEL, MUSCLE_MODES, OpenSimPlantConfig
+from exo_plant_sim.plant import Plant, PlantConfig
 
 JOINT_NAMES = ["hip_flexion_r", "knee_flexion_r"]
+
+#: Plant backends (parameter ``model``): the two-link RK4 plant, or the OpenSim leg.
+PLANT_MODELS = ("two_link", "opensim")
+
+#: Two-link-only parameters, which the OpenSim plant cannot honour: with model = opensim they
+#: must keep their defaults (a changed value would otherwise be silently ignored).
+TWO_LINK_ONLY = ("leg.height", "leg.mass", "leg.exo_thigh_mass", "leg.exo_shank_mass",
+                 "substeps", "mass_scale", "inertia_scale", "com_scale")
 
 LEG_PARAMS = [
     ParamSpec("leg.height", 1.814, "subject height for Winter's segment tables [m]", 0.5, 2.5),
@@ -43,6 +52,18 @@ PLANT_PARAMS = LEG_PARAMS + [
     ParamSpec("initial_offset", [0.0, 0.0], "added to the initial joint angles [rad]"),
     ParamSpec("initial_position", [0.0, 0.0], "initial joint angles if not start_on_reference [rad]"),
     ParamSpec("initial_velocity", [0.0, 0.0], "initial joint velocities if not start_on_reference [rad/s]"),
+    ParamSpec("model", "two_link",
+              "plant backend: two_link (RK4 of eq 3, Winter's segments) | opensim (the OpenSim "
+              "musculoskeletal leg; needs the opensim extra, see docs/opensim.md)",
+              choices=PLANT_MODELS),
+    ParamSpec("opensim.model_file", "",
+              "model = opensim: the .osim file (empty = the shipped Gait10dof18musc subject01 leg)"),
+    ParamSpec("opensim.muscles", "remove",
+              "model = opensim: remove (no muscles) | passive (right-leg muscles kept, zero excitation)",
+              choices=MUSCLE_MODES),
+    ParamSpec("opensim.accuracy", 1e-7,
+              "model = opensim: integrator relative accuracy (Runge-Kutta-Merson, error-controlled)",
+              1e-12, 1e-3),
 ]
 
 
@@ -81,6 +102,38 @@ def plant_config(overrides: Mapping[str, Any] | None = None) -> PlantConfig:
                        disturbance=DisturbanceConfig(p["disturbance"],
                                                      tuple(p["disturbance_amplitude"]),
                                                      p["disturbance_omega"]))
+
+
+def opensim_config(overrides: Mapping[str, Any] | None = None) -> OpenSimPlantConfig:
+    """OpenSimPlantConfig from plant parameters (defaults + overrides, unknown names refused).
+    Refuses a two-link-only parameter (:data:`TWO_LINK_ONLY`) set away from its default."""
+    p = resolve(PLANT_PARAMS, overrides)
+    defaults = resolve(PLANT_PARAMS)
+    for name in TWO_LINK_ONLY:
+        if p[name] != defaults[name]:
+            raise ParameterError(name, f"its default {defaults[name]!r} with model = opensim "
+                                 "(a two-link plant parameter; the OpenSim model has its own "
+                                 "segments and integrator)", p[name])
+    return OpenSimPlantConfig(
+        model_file=p["opensim.model_file"] or str(DEFAULT_MODEL),
+        muscles=p["opensim.muscles"], accuracy=p["opensim.accuracy"], dt=p["dt"],
+        torque_limit=tuple(p["torque_limit"]),
+        joint_lower=tuple(p["joint_lower"]), joint_upper=tuple(p["joint_upper"]),
+        disturbance=DisturbanceConfig(p["disturbance"], tuple(p["disturbance_amplitude"]),
+                                      p["disturbance_omega"]),
+        damping=tuple(p["damping"]), stiffness=tuple(p["stiffness"]))
+
+
+def make_plant(overrides: Mapping[str, Any] | None, x0: np.ndarray | None = None):
+    """The plant that parameter ``model`` names, started at ``x0``: a two-link
+    :class:`~exo_plant_sim.plant.Plant` or an
+    :class:`~exo_plant_sim.opensim_plant.OpenSimPlant` (same interface). The OpenSim one needs
+    the ``opensim`` package (InputError with the install command otherwise)."""
+    p = resolve(PLANT_PARAMS, overrides)
+    if p["model"] == "opensim":
+        from exo_plant_sim.opensim_plant import OpenSimPlant
+        return OpenSimPlant(opensim_config(overrides), x0)
+    return Plant(plant_config(overrides), x0)
 
 
 def initial_state(overrides: Mapping[str, Any] | None, reference_x0: np.ndarray | None) -> np.ndarray:
