@@ -325,7 +325,11 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     if wants_help(argv):
         print(usage(getattr(factory, "prog", factory.__name__), doc, specs))
         return 0
-    rclpy.init(args=argv)
+    try:
+        rclpy.init(args=argv)
+    except Exception as exc:  # rcl reports a bad params file or argument here
+        print(f"[ERROR] cannot start: {exc}", file=sys.stderr, flush=True)
+        return 2
     node = None
     code = 0
     executor = make_executor()

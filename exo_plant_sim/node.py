@@ -128,32 +128,39 @@ class PlantSimNode(Node):
                                        self.plant.applied)
 
     def on_command(self, msg: JointState) -> None:
+        """Lockstep: only the answer to the pending state advances the plant. Real time: the
+        newest command answering any state up to now is held (zero-order hold)."""
         if not self.running:
             return
         stamp = ros_io.stamp_to_ns(msg.header.stamp)
         want = self.k * self.dt_ns
-        if stamp != want:
-            self._reject("stale stamp" if stamp < want else "future stamp",
-                         f"command stamped {stamp} ns while waiting for {want} ns")
+        lockstep = self.p["time_mode"] == "lockstep"
+        too_old = stamp < want if lockstep else stamp <= self.command_k * self.dt_ns
+        if stamp > want or too_old:
+            self._reject("future stamp" if stamp > want else "stale stamp",
+                         f"command stamped {stamp} ns while at {want} ns")
             return
         try:
             u = ros_io.joint_state_efforts(msg, self.cmd_map)
         except InputError as exc:
             self._reject("bad command", str(exc))
             u = self.safe_torque()
-        if self.latency_n < len(self.latency_ns):
+        if stamp == want and self.latency_n < len(self.latency_ns):
             self.latency_ns[self.latency_n] = time.monotonic_ns() - self._publish_wall_ns
             self.latency_n += 1
-        if self.p["time_mode"] == "lockstep":
+        if lockstep:
             self.advance(u)
         else:
-            self.command, self.command_k = u, self.k
+            self.command, self.command_k = u, stamp // self.dt_ns
 
-    def advance(self, u: np.ndarray) -> None:
+    def _integrate(self, u: np.ndarray) -> None:
         self.plant.step(u)
         self.k += 1
         if self.k % self._progress_every == 0:
             self.get_logger().info(f"progress: {self.k * self.dt:.3f} s of {self.steps * self.dt:.3f} s")
+
+    def advance(self, u: np.ndarray) -> None:
+        self._integrate(u)
         if self.k >= self.steps:
             self.finish(0, f"finished {self.steps} steps ({self.steps * self.dt:.3f} s simulated)")
         else:
@@ -175,8 +182,7 @@ class PlantSimNode(Node):
         stale = self.command_k < self.k - int(self.p["command_timeout"] / self.dt)
         u = self.safe_torque() if stale else self.command
         for _ in range(min(behind, self.steps - self.k) - 1):
-            self.plant.step(u)
-            self.k += 1
+            self._integrate(u)
         self.advance(u)
 
     def safe_torque(self) -> np.ndarray:
