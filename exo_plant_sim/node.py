@@ -19,7 +19,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from exo_afoftsmc import ros_io
 from exo_afoftsmc.errors import ExoError, InputError
-from exo_plant_sim.config import PLANT_NODE_PARAMS, PLANT_PARAMS, initial_state, plant_config
+from exo_plant_sim.config import (PLANT_NODE_PARAMS, PLANT_PARAMS, initial_state, make_plant,
+                                  plant_config)
 from exo_plant_sim.plant import Plant
 from exo_reference.trajectory import TrajectorySampler
 
@@ -34,7 +35,8 @@ class PlantSimNode(Node):
         super().__init__("exo_plant_sim")
         p = ros_io.declare_parameters(self, NODE_PARAMS, read_only=_READ_ONLY)
         self.p = p
-        self.config = plant_config({k: p[k] for k in (s.name for s in PLANT_PARAMS)})
+        self.plant_params = {k: p[k] for k in (s.name for s in PLANT_PARAMS)}
+        plant_config(self.plant_params)
         self.dt = p["dt"]
         self.dt_ns = ros_io.step_to_ns(1, self.dt)
         self.steps = int(round(p["duration"] / self.dt))
@@ -77,8 +79,7 @@ class PlantSimNode(Node):
 
     # ------------------------------------------------------------ start
     def _init_plant(self, reference_x0: np.ndarray | None) -> None:
-        overrides = {k: self.p[k] for k in (s.name for s in PLANT_PARAMS)}
-        self.plant = Plant(self.config, initial_state(overrides, reference_x0))
+        self.plant = make_plant(self.plant_params, initial_state(self.plant_params, reference_x0))
 
     def on_reference(self, msg: JointTrajectory) -> None:
         if self.plant is not None:
