@@ -37,6 +37,7 @@ built, so importing this module, and building an :class:`OpenSimPlantConfig`, wo
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
@@ -79,14 +80,29 @@ def from_opensim(values: np.ndarray) -> np.ndarray:
     return _SIGNS * np.asarray(values, dtype=float)
 
 
+#: Variables that ``import opensim`` rewrites in os.environ (on Linux it sets LD_LIBRARY_PATH
+#: to its PATH, dropping the ROS wheels' library directories): restored after the import, or
+#: every ROS process started later from this one (tests, exo_experiment) would fail to load rclpy.
+_ENV_TOUCHED_BY_OPENSIM = ("PATH", "LD_LIBRARY_PATH", "DYLD_LIBRARY_PATH")
+
+
 def import_opensim() -> ModuleType:
-    """The ``opensim`` module, its log quietened to errors (the model's display meshes are not
-    shipped, and OpenSim warns about each); InputError with the install command if missing."""
+    """The ``opensim`` module, imported with the process environment left as it was, its log
+    quietened to errors (the model's display meshes are not shipped, and OpenSim warns about
+    each); InputError with the install command if it is missing. Use this, not a bare
+    ``import opensim``."""
+    saved = {name: os.environ.get(name) for name in _ENV_TOUCHED_BY_OPENSIM}
     try:
         import opensim
     except ImportError as exc:
         raise InputError("model", f"the OpenSim plant needs the opensim package ({exc}); "
                          f"install it with: {INSTALL_HINT}") from None
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
     opensim.Logger.setLevelString("error")
     return opensim
 

@@ -2,12 +2,14 @@
 offline case and the equivalent two-link parameters. Needs the opensim extra, which `make test`
 installs: these tests are never skipped."""
 import math
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-import opensim  # noqa: F401  (not importorskip: a missing extra must fail, not skip)
 from exo_afoftsmc.errors import InputError, ParameterError
 from exo_afoftsmc.scenario import load_scenario
 from exo_plant_sim.config import make_plant, opensim_config
@@ -15,9 +17,11 @@ from exo_plant_sim.disturbance import DisturbanceConfig
 from exo_plant_sim.dynamics import LegDynamics, LegParams
 from exo_plant_sim.opensim_equivalent import equivalent, model_errors
 from exo_plant_sim.opensim_plant import (COORDINATE_MAP, DEFAULT_MODEL, OpenSimPlant,
-                                         OpenSimPlantConfig, from_opensim, to_opensim)
+                                         OpenSimPlantConfig, from_opensim, import_opensim,
+                                         to_opensim)
 from exo_plant_sim.plant import Plant
 
+import_opensim()   # not importorskip: a missing extra must fail, not skip
 QUIET = DisturbanceConfig("none")
 WIDE = dict(joint_lower=(-3.0, -3.0), joint_upper=(3.0, 3.0))
 
@@ -33,6 +37,21 @@ def coordinate_values(p: OpenSimPlant):
     hip, knee = p.built.coordinates
     return ([hip.getValue(state), knee.getValue(state)],
             [hip.getSpeedValue(state), knee.getSpeedValue(state)])
+
+
+def test_importing_opensim_leaves_the_library_path_alone():
+    """`import opensim` rewrites LD_LIBRARY_PATH (to its PATH); ROS processes started later
+    from the same process would then fail to load rclpy's libraries. import_opensim undoes it
+    (checked in a fresh interpreter, where opensim is not imported yet)."""
+    code = ("import os; os.environ['LD_LIBRARY_PATH'] = '/marker/lib'; path = os.environ['PATH']\n"
+            "from exo_plant_sim.opensim_plant import import_opensim\n"
+            "osim = import_opensim()\n"
+            "assert os.environ['LD_LIBRARY_PATH'] == '/marker/lib', os.environ['LD_LIBRARY_PATH']\n"
+            "assert os.environ['PATH'] == path and osim.Model is not None\n")
+    root = Path(__file__).resolve().parents[3]
+    proc = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
 
 
 # ------------------------------------------------------------------ the joint mapping

@@ -1,0 +1,108 @@
+"""The closed loop over topics with the OpenSim plant (case ``opensim``, issue 8).
+
+For each controller, ``exo_experiment --case opensim`` runs the four real nodes as separate
+processes in lockstep: exactly one state and one command per step with consecutive stamps,
+the same trajectory as the offline loop with the same files (so the plant node really drives
+the OpenSim leg, not the two-link model), and two runs give identical bags. Needs the opensim
+extra (`make test` installs it): never skipped.
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from exo_afoftsmc.scenario import load_scenario
+from exo_plant_sim.opensim_plant import import_opensim
+from helpers import domain_id_for, read_bag, ros_env
+
+import_opensim()   # a missing extra must fail here, not skip
+
+CASE = "opensim"
+DURATION = 0.5
+STEPS = 500
+T_NS = 1_000_000
+JOINTS = ["hip_flexion_r", "knee_flexion_r"]
+
+
+def experiment(out, controller, domain):
+    cmd = [sys.executable, "-m", "exo_afoftsmc.experiment", "--controller", controller,
+           "--case", CASE, "--duration", str(DURATION), "--output", str(out),
+           "--domain-id", str(domain), "--no-report"]
+    return subprocess.run(cmd, env=ros_env(domain), capture_output=True, text=True, timeout=600)
+
+
+def stamps(msgs):
+    return np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in msgs])
+
+
+def by_name(msgs, field, names):
+    idx = [list(msgs[0][1].name).index(n) for n in names]
+    return np.array([[getattr(m, field)[i] for i in idx] for _, m in msgs])
+
+
+CONTROLLERS = ["afoftsmc", "csmc", "ftsmc"]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """``runs(controller)``: that controller's bag (messages per topic), run once per module."""
+    done: dict[str, dict] = {}
+
+    def get(controller: str) -> dict:
+        if controller not in done:
+            out = tmp_path_factory.mktemp(f"opensim_{controller}")
+            proc = experiment(out, controller, domain_id_for(f"opensim-loop-{controller}"))
+            assert proc.returncode == 0, proc.stdout + proc.stderr
+            done[controller] = read_bag(out / f"{controller}_{CASE}")
+        return done[controller]
+
+    return get
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_lockstep_one_state_and_one_command_per_step(runs, controller):
+    bag = runs(controller)
+    for topic in ("/joint_states", "/exo_controller/effort_command"):
+        st = stamps(bag[topic])
+        assert len(st) == STEPS, topic
+        np.testing.assert_array_equal(st, np.arange(STEPS) * T_NS, err_msg=topic)
+    assert len(bag["/clock"]) == STEPS
+    assert list(bag["/joint_states"][0][1].name) == JOINTS
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_ros_loop_with_opensim_plant_reproduces_offline_loop(runs, controller):
+    bag = runs(controller)
+    offline = load_scenario(controller, CASE, duration=DURATION).run()
+    q = by_name(bag["/joint_states"], "position", JOINTS)
+    dq = by_name(bag["/joint_states"], "velocity", JOINTS)
+    u = by_name(bag["/exo_controller/effort_command"], "effort", JOINTS)
+    np.testing.assert_allclose(q, offline.x[:, :2], atol=1e-9)
+    np.testing.assert_allclose(dq, offline.x[:, 2:], atol=1e-7)
+    np.testing.assert_allclose(u, offline.u, atol=1e-6 * max(1.0, np.abs(offline.u).max()))
+    # and it is not the two-link plant: that one, from the same start, needs other torques
+    two_link = load_scenario(controller, CASE, duration=DURATION,
+                             overrides={"plant": {"model": "two_link"}}).run()
+    assert np.abs(two_link.u - offline.u).max() > 1e-3
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_applied_effort_in_next_state_equals_command(runs, controller):
+    bag = runs(controller)
+    u = by_name(bag["/exo_controller/effort_command"], "effort", JOINTS)
+    applied = by_name(bag["/joint_states"], "effort", JOINTS)
+    np.testing.assert_allclose(applied[1:], u[:-1], rtol=0, atol=0)
+
+
+def test_two_runs_are_identical(runs, tmp_path):
+    first = runs("afoftsmc")
+    proc = experiment(tmp_path, "afoftsmc", domain_id_for("opensim-loop-repeat"))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    second = read_bag(tmp_path / f"afoftsmc_{CASE}")
+    for topic, field in (("/joint_states", "position"), ("/joint_states", "velocity"),
+                         ("/exo_controller/effort_command", "effort")):
+        np.testing.assert_array_equal(by_name(first[topic], field, JOINTS),
+                                      by_name(second[topic], field, JOINTS))
