@@ -1,6 +1,6 @@
 # exo_afoftsmc developer entry points (GNU make). CI runs `make test` (see .ci/run).
 #
-#   make venv    create .venv (Python 3.11) and `pip install -e '.[test]'` into it
+#   make venv    create .venv (Python 3.11) and `pip install -e '.[test,opensim]'` into it
 #   make test    run the whole test suite (fails on any failure, and when no test is collected)
 #   make demo    the main job: offline table, then the ROS closed loop of each controller, recorded and analysed
 #   make bench   run bench/run.py when it exists

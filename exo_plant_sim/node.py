@@ -162,7 +162,10 @@ class PlantSimNode(Node):
 
     def advance(self, u: np.ndarray) -> None:
         self._integrate(u)
-        if self.k >= self.steps:
+        if not np.all(np.isfinite(self.plant.x)):
+            self.finish(1, f"simulation diverged at step {self.k} (state {self.plant.x.tolist()} "
+                           f"after torque {self.plant.applied.tolist()}); stopping")
+        elif self.k >= self.steps:
             self.finish(0, f"finished {self.steps} steps ({self.steps * self.dt:.3f} s simulated)")
         else:
             self.publish_state()

@@ -300,3 +300,19 @@ def test_controller_commands_the_safe_torque_when_states_stop(tmp_path, ros_doma
         stop(ref)
     log = read_log(tmp_path / "ctl.log")
     assert "no joint state for 0.05 s: safe torque" in log and "joint states are back" in log
+
+
+def test_a_diverging_simulation_stops_with_a_clear_error(tmp_path, ros_domain):
+    """Gains that make the law run away (δ = 1e9, ε = 1e-6) with no torque limit: the plant
+    must stop the run with an error naming the step, never publish a non-finite state."""
+    import subprocess
+    proc = subprocess.run(
+        [sys.executable, "-m", "exo_afoftsmc.experiment", "--controller", "afoftsmc", "--duration", "0.5",
+         "--output", str(tmp_path), "--domain-id", str(ros_domain), "--no-report",
+         "-p", "controller:afoftsmc.delta=1e9", "-p", "controller:afoftsmc.epsilon=1.0e-6"],
+        env=ros_env(ros_domain), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1
+    assert re.search(r"simulation diverged at step \d+", proc.stderr), proc.stderr
+    bag = read_bag(tmp_path / "afoftsmc_nominal")
+    assert all(np.all(np.isfinite(m.position)) and np.all(np.isfinite(m.velocity))
+               for _, m in bag["/joint_states"])

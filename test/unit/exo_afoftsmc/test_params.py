@@ -30,6 +30,7 @@ FILES = {
     "cases/nominal.yaml": ("exo_plant_sim", PLANT_NODE_PARAMS),
     "cases/mismatch.yaml": ("exo_plant_sim", PLANT_NODE_PARAMS),
     "cases/mismatch_offset.yaml": ("exo_plant_sim", PLANT_NODE_PARAMS),
+    "cases/opensim.yaml": ("exo_plant_sim", PLANT_NODE_PARAMS),
 }
 
 
