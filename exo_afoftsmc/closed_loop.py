@@ -39,8 +39,12 @@ class RunResult:
         return metrics.joint_metrics(self.t, self.e, self.u_applied, self.signal("s"))
 
 
-def run(gait, law: ControlLaw, plant: Plant, steps: int) -> RunResult:
-    """Run ``steps`` control periods from the plant's current state."""
+def run(gait, law: ControlLaw, plant: Plant, steps: int, sensor=None) -> RunResult:
+    """Run ``steps`` control periods from the plant's current state.
+
+    ``sensor`` (optional, e.g. :class:`exo_afoftsmc.sensor.Sensor`) sits between plant and
+    law: the law answers ``y = sensor.step(x)`` instead of x. ``x`` in the result is always
+    the true state. Without a sensor the loop is exactly the plain one."""
     dt = plant.config.dt
     t = np.arange(steps) * dt
     xs = np.empty((steps, 4))
@@ -51,7 +55,7 @@ def run(gait, law: ControlLaw, plant: Plant, steps: int) -> RunResult:
     x = plant.x
     for k in range(steps):
         ref = gait.sample(t[k])
-        u = law.step(x, ref)
+        u = law.step(x if sensor is None else sensor.step(x), ref)
         xs[k] = x
         xds[k] = ref.x_d
         us[k] = u

@@ -238,6 +238,10 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     ap.add_argument("--no-record", action="store_true", help="do not record a bag (no report)")
     ap.add_argument("--no-figures", action="store_true", help="report tables only")
     ap.add_argument("--no-report", action="store_true", help="record the bags, do not analyse them")
+    ap.add_argument("--monte-carlo", type=int, metavar="N",
+                    help="instead of a ROS run: the offline Monte-Carlo robustness study of N draws "
+                         "(with --seed S [--workers W] [--output DIR] [--duration S] [--gait FILE ...] "
+                         "[-p PART:NAME=VALUE] [--no-sweep] [--no-figures]; docs/robustness.md)")
     dom = ap.add_mutually_exclusive_group()
     dom.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the run's nodes")
     dom.add_argument("--isolated", action="store_true",
@@ -256,8 +260,18 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     return args
 
 
+def _monte_carlo_requested(argv: Sequence[str]) -> bool:
+    """``--monte-carlo`` (or an abbreviation argparse would take) selects the offline study."""
+    names = [a.split("=", 1)[0] for a in argv if a.startswith("--m")]
+    return any(len(n) >= 3 and "--monte-carlo".startswith(n) for n in names)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
-    args = parse_args(sys.argv[1:] if argv is None else argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if _monte_carlo_requested(argv):  # the offline Monte-Carlo study: no ROS processes
+        from exo_afoftsmc.monte_carlo import main as monte_carlo_main
+        raise SystemExit(monte_carlo_main(argv))
+    args = parse_args(argv)
     controllers = args.compare or [args.controller or "afoftsmc"]
     out = args.output or Path("bags") / datetime.now().strftime("%Y%m%d-%H%M%S")
     try:
