@@ -20,6 +20,10 @@ class ParameterError(ExoError, ValueError):
         super().__init__(f"invalid parameter '{name}': must satisfy {rule} (got {value!r})")
 
 
+class SimulationError(ExoError):
+    """The simulated plant left the floats (a diverging closed loop); says at which step."""
+
+
 class InputError(ExoError, ValueError):
     """A message or file the user supplied cannot be used (``source`` says which)."""
 

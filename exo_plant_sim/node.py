@@ -18,7 +18,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from exo_afoftsmc import ros_io
-from exo_afoftsmc.errors import ExoError, InputError
+from exo_afoftsmc.errors import ExoError, InputError, SimulationError
 from exo_plant_sim.config import (PLANT_NODE_PARAMS, PLANT_PARAMS, initial_state, make_plant,
                                   plant_config)
 from exo_plant_sim.plant import Plant
@@ -154,18 +154,22 @@ class PlantSimNode(Node):
         else:
             self.command, self.command_k = u, stamp // self.dt_ns
 
-    def _integrate(self, u: np.ndarray) -> None:
-        self.plant.step(u)
+    def _integrate(self, u: np.ndarray) -> bool:
+        """One period; False (and the run ended with the error) if the simulation diverged."""
+        try:
+            self.plant.step(u)
+        except SimulationError as exc:
+            self.finish(1, f"{exc}; stopping")
+            return False
         self.k += 1
         if self.k % self._progress_every == 0:
             self.get_logger().info(f"progress: {self.k * self.dt:.3f} s of {self.steps * self.dt:.3f} s")
+        return True
 
     def advance(self, u: np.ndarray) -> None:
-        self._integrate(u)
-        if not np.all(np.isfinite(self.plant.x)):
-            self.finish(1, f"simulation diverged at step {self.k} (state {self.plant.x.tolist()} "
-                           f"after torque {self.plant.applied.tolist()}); stopping")
-        elif self.k >= self.steps:
+        if not self._integrate(u):
+            return
+        if self.k >= self.steps:
             self.finish(0, f"finished {self.steps} steps ({self.steps * self.dt:.3f} s simulated)")
         else:
             self.publish_state()
@@ -186,7 +190,8 @@ class PlantSimNode(Node):
         stale = self.command_k < self.k - int(self.p["command_timeout"] / self.dt)
         u = self.safe_torque() if stale else self.command
         for _ in range(min(behind, self.steps - self.k) - 1):
-            self._integrate(u)
+            if not self._integrate(u):
+                return
         self.advance(u)
 
     def safe_torque(self) -> np.ndarray:

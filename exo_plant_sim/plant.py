@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from exo_afoftsmc import validation as v
-from exo_afoftsmc.errors import InputError
+from exo_afoftsmc.errors import InputError, SimulationError
 from exo_plant_sim.disturbance import Disturbance, DisturbanceConfig
 from exo_plant_sim.dynamics import LegDynamics, LegParams
 
@@ -80,8 +80,15 @@ class Plant:
             raise InputError("plant", f"torque must be 2 finite numbers, got {u.tolist()}")
         self.applied = self.saturate(u)
         self.last_disturbance = self.disturbance.at(self.k, self.t)
-        x = self.dyn.rk4_step(self.x, self.applied + self.last_disturbance,
-                              self.config.dt, self.config.substeps)
+        try:
+            x = self.dyn.rk4_step(self.x, self.applied + self.last_disturbance,
+                                  self.config.dt, self.config.substeps)
+        except (ValueError, OverflowError, ZeroDivisionError) as exc:
+            raise SimulationError(f"simulation diverged at step {self.k} ({exc}; state "
+                                  f"{self.x.tolist()}, torque {self.applied.tolist()})") from None
+        if not np.all(np.isfinite(x)):
+            raise SimulationError(f"simulation diverged at step {self.k} (state {x.tolist()} "
+                                  f"after torque {self.applied.tolist()})")
         self.x = self._hard_stops(x)
         self.k += 1
         return self.x

@@ -86,11 +86,13 @@ def test_runtime_gain_change_applies_next_step_and_bad_one_is_refused(tmp_path, 
 
 
 def test_realtime_mode_runs_5_s_and_reports_deadline_misses(tmp_path, ros_domain):
+    """CSMC: AFOFTSMC's almost-deadbeat reaching law is not stable with the one-sample delay
+    of real time (README, "Real time"), so the real-time mode is exercised with CSMC."""
     env = ros_env(ros_domain)
     cfg = config_dir()
     with running(node_cmd("exo_reference.node", "--params-file", str(cfg / "reference.yaml"),
                           "-p", "use_sim_time:=false", "-p", "duration:=5.2"), env, tmp_path / "ref.log") as ref, \
-         running(node_cmd("exo_afoftsmc.controller_node", "--params-file", str(cfg / "afoftsmc.yaml"),
+         running(node_cmd("exo_afoftsmc.controller_node", "--params-file", str(cfg / "csmc.yaml"),
                           "-p", "use_sim_time:=false"), env, tmp_path / "ctl.log") as ctl, \
          running(node_cmd("exo_plant_sim.node", "--params-file", str(cfg / "plant_sim.yaml"),
                           "-p", "time_mode:=realtime", "-p", "duration:=5.0"), env, tmp_path / "plant.log") as plant:

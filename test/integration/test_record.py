@@ -50,6 +50,7 @@ DEFAULT_TOPIC_TYPES = {
     "/exo_controller/internals": "sensor_msgs/msg/JointState",
     "/clock": "rosgraph_msgs/msg/Clock",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "/exo/estop": "std_msgs/msg/Bool",
 }
 
 
