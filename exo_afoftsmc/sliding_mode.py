@@ -144,14 +144,13 @@ class _DiscreteSmc:
         self.model = model
         self.dt = dt
         self.signals = np.zeros((len(self.signal_groups), 2))
-        self._row = {g: i for i, g in enumerate(self.signal_groups)}
 
     def reset(self) -> None:
         self.signals.fill(0.0)
 
-    def _record(self, **groups: np.ndarray) -> None:
-        for key, value in groups.items():
-            self.signals[self._row[key]] = value
+    def _record(self, *rows: np.ndarray) -> None:
+        """Store this step's internals, one row per group, in ``signal_groups`` order."""
+        self.signals[:] = rows
 
 
 class Afoftsmc(_DiscreteSmc):
@@ -186,14 +185,16 @@ class Afoftsmc(_DiscreteSmc):
     def reaching(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """P Q s − T P Φ sig^α(s) of the adaptive reaching law (eq 19); returns (it, P)."""
         cfg = self.config
-        ratio = np.minimum(np.abs(s / cfg.epsilon), 1e6)
+        abs_s = np.abs(s)
+        ratio = np.minimum(abs_s / cfg.epsilon, 1e6)
         p = -np.expm1(-ratio ** (2.0 * cfg.m))
-        phi = cfg.delta * np.abs(s)
-        return p * self.q * s - cfg.dt * p * phi * sig(s, cfg.alpha), p
+        phi = cfg.delta * abs_s
+        sig_alpha = np.sign(s) * abs_s ** cfg.alpha                    # sig^α(s)
+        return p * self.q * s - cfg.dt * p * phi * sig_alpha, p
 
     def step(self, x: np.ndarray, ref: "RefSample") -> np.ndarray:
-        x_d = ref.x_d
-        e1, e2 = x_d[:2] - x[:2], x_d[2:] - x[2:]
+        e = ref.x_d - x
+        e1, e2 = e[:2], e[2:]
         s, frac = self.surface(e1, e2)
         f, mb = self.model.terms(x)
         nxt = ref.x_d_next - f
@@ -205,7 +206,7 @@ class Afoftsmc(_DiscreteSmc):
         reach, p = self.reaching(s)
         u_sw = -(inv_c1b @ reach)
         u = u_eq + u_sw
-        self._record(e1=e1, e2=e2, s=s, frac=frac, u_eq=u_eq, u_sw=u_sw, u=u, P=p)
+        self._record(e1, e2, s, frac, u_eq, u_sw, u, p)
         return u
 
 
@@ -226,8 +227,8 @@ class Csmc(_DiscreteSmc):
         self.decay = 1.0 - config.q_c * config.dt
 
     def step(self, x: np.ndarray, ref: "RefSample") -> np.ndarray:
-        x_d = ref.x_d
-        e1, e2 = x_d[:2] - x[:2], x_d[2:] - x[2:]
+        e = ref.x_d - x
+        e1, e2 = e[:2], e[2:]
         s = self.c * e1 + e2
         f, mb = self.model.terms(x)
         nxt = ref.x_d_next - f
@@ -235,7 +236,7 @@ class Csmc(_DiscreteSmc):
         u_eq = inv_cb @ (self.c * nxt[:2] + nxt[2:])
         u_sw = inv_cb @ (-self.decay * s + self.eps * self.dt * np.sign(s))
         u = u_eq + u_sw
-        self._record(e1=e1, e2=e2, s=s, u_eq=u_eq, u_sw=u_sw, u=u)
+        self._record(e1, e2, s, u_eq, u_sw, u)
         return u
 
 
@@ -258,8 +259,8 @@ class Ftsmc(_DiscreteSmc):
 
     def step(self, x: np.ndarray, ref: "RefSample") -> np.ndarray:
         cfg = self.config
-        x_d = ref.x_d
-        e1, e2 = x_d[:2] - x[:2], x_d[2:] - x[2:]
+        e = ref.x_d - x
+        e1, e2 = e[:2], e[2:]
         terminal = self.c2 * sig(e1, cfg.alpha)
         s = self.c1 * e1 + e2 + terminal
         f, mb = self.model.terms(x)
@@ -273,7 +274,7 @@ class Ftsmc(_DiscreteSmc):
             u_eq = inv_cb @ (self.c1 * nxt[:2] + nxt[2:] + terminal)
         u_sw = inv_cb @ reach
         u = u_eq + u_sw
-        self._record(e1=e1, e2=e2, s=s, u_eq=u_eq, u_sw=u_sw, u=u)
+        self._record(e1, e2, s, u_eq, u_sw, u)
         return u
 
 

@@ -138,33 +138,43 @@ class LegDynamics:
 
     def acceleration(self, q1: float, q2: float, dq1: float, dq2: float,
                      tau1: float, tau2: float) -> tuple[float, float]:
-        """q̈ = M⁻¹ (τ − C q̇ − G − B q̇ − K q), scalar arithmetic for the integrator."""
-        m11, m12, m22 = self.mass_terms(q2)
-        c1, c2 = self.coriolis_terms(q2, dq1, dq2)
-        g1, g2 = self.gravity_terms(q1, q2)
-        r1 = tau1 - c1 - g1 - self.damping[0] * dq1 - self.stiffness[0] * q1
-        r2 = tau2 - c2 - g2 - self.damping[1] * dq2 - self.stiffness[1] * q2
+        """q̈ = M⁻¹ (τ − C q̇ − G − B q̇ − K q), scalar arithmetic for the integrator.
+
+        The RK4 plant evaluates this 4 × ``substeps`` times per period, so the terms of
+        :meth:`mass_terms`, :meth:`coriolis_terms` and :meth:`gravity_terms` are written out
+        here, in the same operations (results bit-identical to calling them).
+        """
+        b, d = self.b, self.d
+        bc, h = b * math.cos(q2), b * math.sin(q2)
+        m11, m12, m22 = self.a + d + 2.0 * bc, -(d + bc), d              # M(q)
+        c1, c2 = h * (dq2 * dq2 - 2.0 * dq1 * dq2), h * dq1 * dq1        # C(q, q̇) q̇
+        s12 = self.g2 * math.sin(q1 - q2)
+        g1, g2 = self.g1 * math.sin(q1) + s12, -s12                       # G(q)
+        (b1, b2), (k1, k2) = self.damping, self.stiffness
+        r1 = tau1 - c1 - g1 - b1 * dq1 - k1 * q1
+        r2 = tau2 - c2 - g2 - b2 * dq2 - k2 * q2
         det = m11 * m22 - m12 * m12
         return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
 
     def rk4_step(self, x: np.ndarray, tau: np.ndarray, dt: float, substeps: int) -> np.ndarray:
         """Integrate the continuous model over ``dt`` with τ held, RK4 with ``substeps``."""
-        q1, q2, w1, w2 = (float(xi) for xi in x)
-        t1, t2 = float(tau[0]), float(tau[1])
+        q1, q2, w1, w2 = np.asarray(x, dtype=float).tolist()
+        t1, t2 = np.asarray(tau, dtype=float).tolist()
         h = dt / substeps
+        half, sixth = 0.5 * h, h / 6.0
         acc = self.acceleration
         for _ in range(substeps):
             a1, b1 = acc(q1, q2, w1, w2, t1, t2)
-            k2q1, k2q2 = w1 + 0.5 * h * a1, w2 + 0.5 * h * b1
-            a2, b2 = acc(q1 + 0.5 * h * w1, q2 + 0.5 * h * w2, k2q1, k2q2, t1, t2)
-            k3q1, k3q2 = w1 + 0.5 * h * a2, w2 + 0.5 * h * b2
-            a3, b3 = acc(q1 + 0.5 * h * k2q1, q2 + 0.5 * h * k2q2, k3q1, k3q2, t1, t2)
+            k2q1, k2q2 = w1 + half * a1, w2 + half * b1
+            a2, b2 = acc(q1 + half * w1, q2 + half * w2, k2q1, k2q2, t1, t2)
+            k3q1, k3q2 = w1 + half * a2, w2 + half * b2
+            a3, b3 = acc(q1 + half * k2q1, q2 + half * k2q2, k3q1, k3q2, t1, t2)
             k4q1, k4q2 = w1 + h * a3, w2 + h * b3
             a4, b4 = acc(q1 + h * k3q1, q2 + h * k3q2, k4q1, k4q2, t1, t2)
-            q1 += h / 6.0 * (w1 + 2.0 * k2q1 + 2.0 * k3q1 + k4q1)
-            q2 += h / 6.0 * (w2 + 2.0 * k2q2 + 2.0 * k3q2 + k4q2)
-            w1 += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            w2 += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+            q1 += sixth * (w1 + 2.0 * k2q1 + 2.0 * k3q1 + k4q1)
+            q2 += sixth * (w2 + 2.0 * k2q2 + 2.0 * k3q2 + k4q2)
+            w1 += sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            w2 += sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
         return np.array([q1, q2, w1, w2])
 
 
@@ -208,7 +218,7 @@ class DiscreteModel:
 
     def _euler(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Explicit Euler: f = [q + T q̇; q̇ − T M⁻¹(C q̇ + G)], M_b = M(q)."""
-        q1, q2, w1, w2 = (float(xi) for xi in x)
+        q1, q2, w1, w2 = np.asarray(x, dtype=float).tolist()
         T = self.dt
         dyn = self.dyn
         m11, m12, m22 = dyn.mass_terms(q2)
@@ -223,7 +233,7 @@ class DiscreteModel:
 
     def _lagrangian(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Neuman–Tourassis discrete Lagrangian form (eq 5-7 as math.md §2 writes them)."""
-        q1, q2, w1, w2 = (float(xi) for xi in x)
+        q1, q2, w1, w2 = np.asarray(x, dtype=float).tolist()
         T = self.dt
         dyn = self.dyn
         p1, p2 = q1 + T * w1, q2 + T * w2

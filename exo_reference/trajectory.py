@@ -20,6 +20,7 @@ from exo_reference.gait import GaitReference, RefSample
 
 _SOURCE = "TrajectorySampler"
 _SPAN_TOLERANCE = 1e-9
+_ZERO_ROW = (0.0,) * 6
 
 
 def _as_points(
@@ -143,6 +144,10 @@ class TrajectorySampler:
         after = _rows(t_next - knots[j])
         if i == j:
             out = np.array((*now, after[0], after[1])) @ self._coef[i]
+        elif j == i + 1:
+            # the usual case (points one period apart): both segments in one batched product
+            rows = np.array((now, (after[0], after[1], _ZERO_ROW)))
+            out = (rows @ self._coef[i:j + 1]).reshape(6, 2)
         else:
             out = np.empty((5, 2))
             out[:3] = np.array(now) @ self._coef[i]
