@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
@@ -250,7 +251,7 @@ class PlantSimNode(Node):
         self.get_logger().info(f"stats: {stats}")
         self.publish_diagnostics(ros_io.LEVELS["ok" if code == 0 else "error"], message)
         for pub in (self.pub_state, self.pub_clock, self.pub_diag):
-            pub.wait_for_all_acked(ros_io.Duration(seconds=2.0))
+            pub.wait_for_all_acked(Duration(seconds=2.0))
         if not self.done.done():
             self.done.set_result(code)
 

@@ -18,6 +18,8 @@ import zlib
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
+import numpy as np
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DOMAIN_RANGE = (100, 199)
 STARTUP_TIMEOUT_S = 60.0
@@ -204,3 +206,22 @@ def read_bag(path: str | Path) -> dict[str, list[object]]:
     for message, decoded in read_messages(path):
         by_topic.setdefault(message.topic, []).append((message, decoded))
     return by_topic
+
+
+def run_experiment(out: str | Path, controller: str, case: str, domain: int,
+                   *extra: str) -> subprocess.CompletedProcess:
+    """``exo_experiment`` for one controller and case, recording into ``out`` (no report)."""
+    cmd = [sys.executable, "-m", "exo_afoftsmc.experiment", "--controller", controller,
+           "--case", case, "--output", str(out), "--domain-id", str(domain), "--no-report", *extra]
+    return subprocess.run(cmd, env=ros_env(domain), capture_output=True, text=True, timeout=600)
+
+
+def stamps(msgs) -> np.ndarray:
+    """Header stamps [ns] of ``(BagMessage, msg)`` pairs from :func:`read_bag`."""
+    return np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in msgs])
+
+
+def by_name(msgs, field: str, names: Sequence[str]) -> np.ndarray:
+    """Column ``field`` of JointState messages, joints ordered by ``names`` (matched by name)."""
+    idx = [list(msgs[0][1].name).index(n) for n in names]
+    return np.array([[getattr(m, field)[i] for i in idx] for _, m in msgs])

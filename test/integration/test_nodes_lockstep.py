@@ -13,34 +13,19 @@ import pytest
 
 from exo_afoftsmc.config_files import config_dir
 from exo_afoftsmc.scenario import load_scenario
-from helpers import domain_id_for, read_bag, read_log, ros_env, running, stop, wait_for_line
+from helpers import (by_name, domain_id_for, read_bag, read_log, ros_env, run_experiment, running,
+                     stamps, stop)
 
 CASE = "mismatch_offset"
 T_NS = 1_000_000
 JOINTS = ["hip_flexion_r", "knee_flexion_r"]
 
 
-def experiment(out, controller, domain, *extra):
-    import subprocess
-    cmd = [sys.executable, "-m", "exo_afoftsmc.experiment", "--controller", controller,
-           "--case", CASE, "--output", str(out), "--domain-id", str(domain), "--no-report", *extra]
-    return subprocess.run(cmd, env=ros_env(domain), capture_output=True, text=True, timeout=600)
-
-
-def stamps(msgs):
-    return np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in msgs])
-
-
-def by_name(msgs, field, names):
-    idx = [list(msgs[0][1].name).index(n) for n in names]
-    return np.array([[getattr(m, field)[i] for i in idx] for _, m in msgs])
-
-
 @pytest.fixture(scope="module", params=["afoftsmc", "csmc", "ftsmc"])
 def ros_run(request, tmp_path_factory):
     out = tmp_path_factory.mktemp(f"run_{request.param}")
     domain = domain_id_for(f"lockstep-{request.param}")
-    proc = experiment(out, request.param, domain)
+    proc = run_experiment(out, request.param, CASE, domain)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return request.param, out / f"{request.param}_{CASE}", read_bag(out / f"{request.param}_{CASE}")
 
@@ -83,8 +68,8 @@ def test_applied_effort_in_next_state_equals_command(ros_run):
 
 def test_two_runs_are_identical(tmp_path):
     domain = domain_id_for("lockstep-determinism")
-    first = experiment(tmp_path / "a", "afoftsmc", domain, "--duration", "1.0")
-    second = experiment(tmp_path / "b", "afoftsmc", domain, "--duration", "1.0")
+    first = run_experiment(tmp_path / "a", "afoftsmc", CASE, domain, "--duration", "1.0")
+    second = run_experiment(tmp_path / "b", "afoftsmc", CASE, domain, "--duration", "1.0")
     assert first.returncode == 0 and second.returncode == 0, first.stderr + second.stderr
     a = read_bag(tmp_path / "a" / f"afoftsmc_{CASE}")
     b = read_bag(tmp_path / "b" / f"afoftsmc_{CASE}")

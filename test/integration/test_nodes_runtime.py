@@ -6,14 +6,13 @@ import sys
 import time
 
 import numpy as np
-import pytest
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from exo_afoftsmc import ros_io
 from exo_afoftsmc.config_files import config_dir
-from helpers import call_service, read_log, ros_env, running, stop, test_node, wait_for_line
+from helpers import call_service, read_log, ros_env, running, stop, test_node
 
 JOINTS = ["hip_flexion_r", "knee_flexion_r"]
 

@@ -8,15 +8,13 @@ extra (`make test` installs it): never skipped.
 """
 from __future__ import annotations
 
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from exo_afoftsmc.scenario import load_scenario
 from exo_plant_sim.opensim_plant import import_opensim
-from helpers import domain_id_for, read_bag, ros_env
+from helpers import by_name, domain_id_for, read_bag, run_experiment, stamps
 
 import_opensim()   # a missing extra must fail here, not skip
 
@@ -25,22 +23,6 @@ DURATION = 0.5
 STEPS = 500
 T_NS = 1_000_000
 JOINTS = ["hip_flexion_r", "knee_flexion_r"]
-
-
-def experiment(out, controller, domain):
-    cmd = [sys.executable, "-m", "exo_afoftsmc.experiment", "--controller", controller,
-           "--case", CASE, "--duration", str(DURATION), "--output", str(out),
-           "--domain-id", str(domain), "--no-report"]
-    return subprocess.run(cmd, env=ros_env(domain), capture_output=True, text=True, timeout=600)
-
-
-def stamps(msgs):
-    return np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in msgs])
-
-
-def by_name(msgs, field, names):
-    idx = [list(msgs[0][1].name).index(n) for n in names]
-    return np.array([[getattr(m, field)[i] for i in idx] for _, m in msgs])
 
 
 CONTROLLERS = ["afoftsmc", "csmc", "ftsmc"]
@@ -54,7 +36,8 @@ def runs(tmp_path_factory):
     def get(controller: str) -> dict:
         if controller not in done:
             out = tmp_path_factory.mktemp(f"opensim_{controller}")
-            proc = experiment(out, controller, domain_id_for(f"opensim-loop-{controller}"))
+            proc = run_experiment(out, controller, CASE, domain_id_for(f"opensim-loop-{controller}"),
+                                  "--duration", str(DURATION))
             assert proc.returncode == 0, proc.stdout + proc.stderr
             done[controller] = read_bag(out / f"{controller}_{CASE}")
         return done[controller]
@@ -99,7 +82,8 @@ def test_applied_effort_in_next_state_equals_command(runs, controller):
 
 def test_two_runs_are_identical(runs, tmp_path):
     first = runs("afoftsmc")
-    proc = experiment(tmp_path, "afoftsmc", domain_id_for("opensim-loop-repeat"))
+    proc = run_experiment(tmp_path, "afoftsmc", CASE, domain_id_for("opensim-loop-repeat"),
+                          "--duration", str(DURATION))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     second = read_bag(tmp_path / f"afoftsmc_{CASE}")
     for topic, field in (("/joint_states", "position"), ("/joint_states", "velocity"),

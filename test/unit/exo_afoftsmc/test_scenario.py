@@ -12,7 +12,7 @@ import pytest
 from exo_afoftsmc import offline
 from exo_afoftsmc.closed_loop import run
 from exo_afoftsmc.errors import InputError, ParameterError
-from exo_afoftsmc.scenario import Scenario, load_scenario
+from exo_afoftsmc.scenario import load_scenario
 
 #: Winter's tables for 1.814 m, 72.6 kg (math.md §1)
 H, MASS = 1.814, 72.6
