@@ -113,7 +113,7 @@ class SafetyFilter:
             u[bad] = self.safe(x)[bad]
         q, dq = x[:2], x[2:]
         pred = q + dq * self.config.guard_horizon
-        over, under = pred - self._hi, self._lo - pred
+        over, under = np.maximum(pred - self._hi, 0.0), np.maximum(self._lo - pred, 0.0)
         push_up = np.minimum(u, -self._kg * over - self._dg * np.maximum(dq, 0.0))
         push_dn = np.maximum(u, self._kg * under - self._dg * np.minimum(dq, 0.0))
         guard = np.where(over > 0, push_up, np.where(under > 0, push_dn, u))
