@@ -316,3 +316,42 @@ def test_a_diverging_simulation_stops_with_a_clear_error(tmp_path, ros_domain):
     bag = read_bag(tmp_path / "afoftsmc_nominal")
     assert all(np.all(np.isfinite(m.position)) and np.all(np.isfinite(m.velocity))
                for _, m in bag["/joint_states"])
+
+
+def test_plant_never_applies_a_bad_command(tmp_path, ros_domain):
+    """The test plays the controller: for each state it first sends garbage stamped like the
+    state (NaN, inf, wrong length, wrong joints), then nothing else. The plant must apply its
+    safe torque (zero) for that step, count the cause, and every applied torque stay finite."""
+    env = ros_env(ros_domain)
+    garbage = [
+        (JOINTS, [float("nan"), 1.0]), (JOINTS, [float("inf"), 0.0]), (JOINTS, [1.0]),
+        (["hip_flexion_r", "ankle_angle_r"], [1.0, 1.0]), (JOINTS, [5.0, -3.0]),
+    ]
+    with test_node("fake_controller", ros_domain) as node, \
+         running(node_cmd("exo_plant_sim.node", "--params-file", cfg("plant_sim.yaml"),
+                          "-p", "start_on_reference:=false", "-p", "duration:=0.005",
+                          "-p", "initial_position:=[0.3, 0.4]"), env, tmp_path / "plant.log") as plant:
+        states: list[JointState] = []
+        cmd = node.create_publisher(JointState, ros_io.COMMAND_TOPIC, ros_io.LOOP_QOS)
+        node.create_subscription(JointState, ros_io.STATE_TOPIC, states.append, ros_io.LOOP_QOS)
+        ex = SingleThreadedExecutor(context=node.context)
+        ex.add_node(node)
+        deadline = time.monotonic() + 120
+        answered = 0
+        while plant.poll() is None and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+            if len(states) > answered and cmd.get_subscription_count() >= 1:
+                names, effort = garbage[answered]
+                msg = JointState(name=names, effort=effort)
+                msg.header.stamp = states[answered].header.stamp
+                cmd.publish(msg)
+                answered += 1
+        ex.remove_node(node)
+        ex.shutdown()
+        assert plant.wait(timeout=60) == 0, read_log(plant)
+    assert answered == 5
+    efforts = np.array([list(m.effort) for m in states])
+    np.testing.assert_array_equal(efforts[1:5], np.zeros((4, 2)))   # the four bad ones: safe torque
+    assert np.all(np.isfinite(efforts))
+    log = read_log(tmp_path / "plant.log")
+    assert log.count("rejected bad command") == 1 and "'bad command': 4" in log
