@@ -264,7 +264,9 @@ def run_one(controller: str, params: Mapping[str, Mapping[str, Any]], duration: 
         warnings.simplefilter("ignore", RuntimeWarning)
         try:
             result = run(gait, law, plant, steps, sensor=sensor)
-        except (ExoError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        except (ExoError, ArithmeticError, ValueError) as exc:
+            # a state that blew up: the plant's scalar dynamics raise "math domain error"
+            # (ValueError) or OverflowError, a singular model LinAlgError (a ValueError)
             reason = f"loop stopped: {type(exc).__name__}: {exc}".replace("\n", " ")[:200]
         if result is not None:
             row.update(_metric_columns(result))
@@ -516,14 +518,16 @@ def factor_table(draws: Sequence[Mapping[str, Any]], rows: Sequence[Mapping[str,
                  controllers: Sequence[str] = CONTROLLERS) -> list[dict[str, Any]]:
     """Per factor bin and joint: number of draws; median RMSE, chattering and saturated steps
     per controller; the share of draws the first controller (AFOFTSMC) wins against each
-    other one (lower RMSE)."""
+    other one (lower RMSE). A factor with one value in every draw is left out."""
     out = []
     first = controllers[0]
     for label, key, edges, names in FACTORS:
         if not draws or (key not in draws[0] and key not in ("max_offset", "gait_file")):
             continue
-        bins = {int(d["draw"]): int(np.searchsorted(edges, _factor_value(d, key), side="right"))
-                for d in draws}
+        values = {int(d["draw"]): _factor_value(d, key) for d in draws}
+        if len(set(values.values())) < 2:
+            continue                       # fixed (-p) or constant: nothing to split
+        bins = {i: int(np.searchsorted(edges, v, side="right")) for i, v in values.items()}
         for b, name in enumerate(names):
             members = {i for i, v in bins.items() if v == b}
             if not members:

@@ -323,3 +323,14 @@ def test_progress_bar_only_on_request(capsys):
     quiet = io.StringIO()
     mc.Progress(3, "draws", quiet).update(3)          # a StringIO is not a terminal
     assert quiet.getvalue() == ""
+
+
+def test_a_loop_that_blows_up_is_a_diverged_run(monkeypatch):
+    """A state that overflows inside the plant's scalar dynamics raises (math domain error):
+    the run is diverged, with infinite metrics, not an aborted study."""
+    def explode(*args, **kwargs):
+        raise ValueError("math domain error")
+    monkeypatch.setattr(mc, "run", explode)
+    row = mc.run_one("csmc", {}, 0.01)
+    assert row["status"] == "diverged" and "math domain error" in row["reason"]
+    assert row["rmse_hip"] == math.inf and row["chattering_knee"] == math.inf
