@@ -80,8 +80,8 @@ PARTS = ("controller", "plant", "reference", "sensor")
 
 #: The user trial shipped with the package, drawn as a user gait file when no --gait is given.
 MOT_TRIAL = DATA_DIR / "subject01_walk1_ik.mot"
-#: Actuator limit of the plant in every draw [N·m] (the paper gives none; a typical powered
-#: hip/knee orthosis rating, the safety filter's hardware default). ``-p plant:torque_limit``.
+#: Actuator limit of the plant in every draw [N·m]: the paper gives none; these are the
+#: safety filter's default limits (exo_afoftsmc.safety.SafetyConfig). ``-p plant:torque_limit``.
 TORQUE_LIMIT = (120.0, 80.0)
 #: A run whose position error exceeds this [rad] (on either joint, at any step) diverged.
 DIVERGENCE_ERROR = 1.0
