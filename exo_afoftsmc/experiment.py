@@ -299,7 +299,6 @@ def main(argv: Sequence[str] | None = None) -> None:
             print("\nexo_experiment: interrupted, stopping every node", file=sys.stderr)
         except ExoError as exc:
             print(f"exo_experiment: run {spec.name} failed: {exc}", file=sys.stderr)
-            runner.cleanup()
             raise SystemExit(1)
         finally:
             runner.cleanup()
