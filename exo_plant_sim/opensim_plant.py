@@ -46,8 +46,9 @@ from typing import Any
 import numpy as np
 
 from exo_afoftsmc import validation as v
-from exo_afoftsmc.errors import InputError
+from exo_afoftsmc.errors import InputError, SimulationError
 from exo_plant_sim.disturbance import Disturbance, DisturbanceConfig
+from exo_plant_sim.plant import Limits, check_limits
 
 #: The model shipped with the package (OpenSim's Gait10dof18musc scaled to subject01; see
 #: data/README.md for its source and CC BY 3.0 credit).
@@ -133,15 +134,7 @@ class OpenSimPlantConfig:
         v.one_of("opensim.muscles", self.muscles, MUSCLE_MODES)
         v.positive("opensim.accuracy", self.accuracy)
         v.positive("dt", self.dt)
-        lim = np.asarray(self.torque_limit, dtype=float)
-        if lim.shape != (2,) or np.any(np.isnan(lim)) or np.any(lim <= 0):
-            raise v.ParameterError("torque_limit", "2 numbers > 0 (inf = no limit)",
-                                   self.torque_limit)
-        lo = v.per_joint("joint_lower", self.joint_lower)
-        hi = v.per_joint("joint_upper", self.joint_upper)
-        if np.any(lo >= hi):
-            raise v.ParameterError("joint_lower", "joint_lower < joint_upper for each joint",
-                                   (self.joint_lower, self.joint_upper))
+        check_limits(self.torque_limit, self.joint_lower, self.joint_upper)
         for name in ("damping", "stiffness"):
             arr = v.per_joint(name, getattr(self, name))
             if np.any(arr < 0) or not np.all(np.isfinite(arr)):
@@ -333,13 +326,17 @@ class OpenSimPlant:
         self.built = build_model(config)
         self.model = self.built.model
         self.disturbance = Disturbance(config.disturbance)
-        self._limit = np.asarray(config.torque_limit, dtype=float)
-        self._lo = np.asarray(config.joint_lower, dtype=float)
-        self._hi = np.asarray(config.joint_upper, dtype=float)
+        self.limits = Limits(config.torque_limit, config.joint_lower, config.joint_upper)
         self._manager = None
-        self.saturation_count = np.zeros(2, dtype=int)
-        self.limit_count = np.zeros(2, dtype=int)
         self.reset(np.zeros(4) if x0 is None else x0)
+
+    @property
+    def saturation_count(self) -> np.ndarray:
+        return self.limits.saturation_count
+
+    @property
+    def limit_count(self) -> np.ndarray:
+        return self.limits.limit_count
 
     # -------------------------------------------------------------- state
     def reset(self, x0: np.ndarray) -> None:
@@ -388,47 +385,25 @@ class OpenSimPlant:
             function.setValue(float(value))
 
     # -------------------------------------------------------------- stepping
-    def saturate(self, u: np.ndarray) -> np.ndarray:
-        clipped = np.clip(u, -self._limit, self._limit)
-        self.saturation_count += clipped != u
-        return clipped
-
     def step(self, u: np.ndarray) -> np.ndarray:
-        u = np.asarray(u, dtype=float)
-        if u.shape != (2,) or not np.all(np.isfinite(u)):
-            raise InputError("plant", f"torque must be 2 finite numbers, got {u.tolist()}")
-        self.applied = self.saturate(u)
+        self.applied = self.limits.saturate(u)
         self.last_disturbance = self.disturbance.at(self.k, self.t)
         self._set_controls(self.applied + self.last_disturbance)
         try:
             state = self._manager.integrate((self.k + 1) * self.config.dt)
         except RuntimeError as exc:
-            raise InputError("plant", f"OpenSim integration failed at step {self.k}: "
-                             f"{exc}") from None
+            raise SimulationError(f"OpenSim integration failed at step {self.k}: {exc}") from None
         x = self._read(state)
         if not np.all(np.isfinite(x)):
-            raise InputError("plant", f"OpenSim state is not finite at step {self.k}: "
-                             f"{x.tolist()}")
+            raise SimulationError(f"simulation diverged at step {self.k} (OpenSim state "
+                                  f"{x.tolist()})")
         self.k += 1
-        stopped = self._hard_stops(x)
+        stopped = self.limits.stop(x)
         if stopped is not None:
             self._start(self.osim.State(state), stopped, self.k * self.config.dt)
         else:
             self.x = x
         return self.x
-
-    def _hard_stops(self, x: np.ndarray) -> np.ndarray | None:
-        """The state clipped at the stops (velocity into a stop zeroed), or None if inside."""
-        q = x[:2]
-        below, above = q < self._lo, q > self._hi
-        if not (below.any() or above.any()):
-            return None
-        self.limit_count += below | above
-        x = x.copy()
-        x[:2] = np.clip(q, self._lo, self._hi)
-        outward = (below & (x[2:] < 0)) | (above & (x[2:] > 0))
-        x[2:][outward] = 0.0
-        return x
 
     # -------------------------------------------------------------- model quantities
     def _probe_state(self, q: np.ndarray, dq: np.ndarray | None = None) -> Any:

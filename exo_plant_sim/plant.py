@@ -29,15 +29,53 @@ class PlantConfig:
     def __post_init__(self) -> None:
         v.positive("dt", self.dt)
         v.positive_int("substeps", self.substeps)
-        lim = np.asarray(self.torque_limit, dtype=float)
-        if lim.shape != (2,) or np.any(np.isnan(lim)) or np.any(lim <= 0):
-            raise v.ParameterError("torque_limit", "2 numbers > 0 (inf = no limit)",
-                                   self.torque_limit)
-        lo = v.per_joint("joint_lower", self.joint_lower)
-        hi = v.per_joint("joint_upper", self.joint_upper)
-        if np.any(lo >= hi):
-            raise v.ParameterError("joint_lower", "joint_lower < joint_upper for each joint",
-                                   (self.joint_lower, self.joint_upper))
+        check_limits(self.torque_limit, self.joint_lower, self.joint_upper)
+
+
+def check_limits(torque_limit, joint_lower, joint_upper) -> None:
+    """The actuator and joint-stop parameters every plant backend takes."""
+    lim = np.asarray(torque_limit, dtype=float)
+    if lim.shape != (2,) or np.any(np.isnan(lim)) or np.any(lim <= 0):
+        raise v.ParameterError("torque_limit", "2 numbers > 0 (inf = no limit)", torque_limit)
+    lo = v.per_joint("joint_lower", joint_lower)
+    hi = v.per_joint("joint_upper", joint_upper)
+    if np.any(lo >= hi):
+        raise v.ParameterError("joint_lower", "joint_lower < joint_upper for each joint",
+                               (joint_lower, joint_upper))
+
+
+class Limits:
+    """Actuator saturation and hard joint stops, with their counters: the part of a plant that
+    is the same whatever integrates the leg."""
+
+    def __init__(self, torque_limit, joint_lower, joint_upper) -> None:
+        self._limit = np.asarray(torque_limit, dtype=float)
+        self._lo = np.asarray(joint_lower, dtype=float)
+        self._hi = np.asarray(joint_upper, dtype=float)
+        self.saturation_count = np.zeros(2, dtype=int)
+        self.limit_count = np.zeros(2, dtype=int)
+
+    def saturate(self, u: np.ndarray) -> np.ndarray:
+        """The torque the actuator applies; InputError for anything but 2 finite numbers."""
+        u = np.asarray(u, dtype=float)
+        if u.shape != (2,) or not np.all(np.isfinite(u)):
+            raise InputError("plant", f"torque must be 2 finite numbers, got {u.tolist()}")
+        clipped = np.clip(u, -self._limit, self._limit)
+        self.saturation_count += clipped != u
+        return clipped
+
+    def stop(self, x: np.ndarray) -> np.ndarray | None:
+        """``x`` clipped at the stops (velocity into a stop zeroed), or None if inside them."""
+        q = x[:2]
+        below, above = q < self._lo, q > self._hi
+        if not (below.any() or above.any()):
+            return None
+        self.limit_count += below | above
+        x = x.copy()
+        x[:2] = np.clip(q, self._lo, self._hi)
+        outward = (below & (x[2:] < 0)) | (above & (x[2:] > 0))
+        x[2:][outward] = 0.0
+        return x
 
 
 class Plant:
@@ -48,12 +86,16 @@ class Plant:
         self.config = config
         self.dyn = LegDynamics(config.params)
         self.disturbance = Disturbance(config.disturbance)
-        self._limit = np.asarray(config.torque_limit, dtype=float)
-        self._lo = np.asarray(config.joint_lower, dtype=float)
-        self._hi = np.asarray(config.joint_upper, dtype=float)
-        self.saturation_count = np.zeros(2, dtype=int)
-        self.limit_count = np.zeros(2, dtype=int)
+        self.limits = Limits(config.torque_limit, config.joint_lower, config.joint_upper)
         self.reset(np.zeros(4) if x0 is None else x0)
+
+    @property
+    def saturation_count(self) -> np.ndarray:
+        return self.limits.saturation_count
+
+    @property
+    def limit_count(self) -> np.ndarray:
+        return self.limits.limit_count
 
     def reset(self, x0: np.ndarray) -> None:
         x0 = np.asarray(x0, dtype=float)
@@ -69,16 +111,8 @@ class Plant:
     def t(self) -> float:
         return self.k * self.config.dt
 
-    def saturate(self, u: np.ndarray) -> np.ndarray:
-        clipped = np.clip(u, -self._limit, self._limit)
-        self.saturation_count += clipped != u
-        return clipped
-
     def step(self, u: np.ndarray) -> np.ndarray:
-        u = np.asarray(u, dtype=float)
-        if u.shape != (2,) or not np.all(np.isfinite(u)):
-            raise InputError("plant", f"torque must be 2 finite numbers, got {u.tolist()}")
-        self.applied = self.saturate(u)
+        self.applied = self.limits.saturate(u)
         self.last_disturbance = self.disturbance.at(self.k, self.t)
         try:
             x = self.dyn.rk4_step(self.x, self.applied + self.last_disturbance,
@@ -89,17 +123,7 @@ class Plant:
         if not np.all(np.isfinite(x)):
             raise SimulationError(f"simulation diverged at step {self.k} (state {x.tolist()} "
                                   f"after torque {self.applied.tolist()})")
-        self.x = self._hard_stops(x)
+        stopped = self.limits.stop(x)
+        self.x = x if stopped is None else stopped
         self.k += 1
         return self.x
-
-    def _hard_stops(self, x: np.ndarray) -> np.ndarray:
-        q = x[:2]
-        below, above = q < self._lo, q > self._hi
-        if below.any() or above.any():
-            hit = below | above
-            self.limit_count += hit
-            x[:2] = np.clip(q, self._lo, self._hi)
-            outward = (below & (x[2:] < 0)) | (above & (x[2:] > 0))
-            x[2:][outward] = 0.0
-        return x
