@@ -1,0 +1,143 @@
+"""Recorder and analyzer throughput, each against a raw baseline on the same data.
+
+Recorder: ``exo_record`` (a real process) records a publisher process that sends the
+controller's internals message (a 22-entry JointState, the largest per-step message) at a
+paced rate; lost = sent − in the bag. Baseline: the same serialized messages written straight
+to an MCAP bag by rosbags' ``Writer`` (no middleware), and by our ``BagWriter`` alone.
+
+Analyzer: ``analysis.load_run`` on a recorded run bag (every topic decoded, aligned per step),
+against a raw read of the same bag (every message's bytes, no decoding) with our reader and
+with rosbags' ``Reader``.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+from common import BENCH, PYTHON, run_json, start
+from rosloop import _wait_for, recorded_counts
+
+TOPIC = "/bench/recorder/internals"
+MSGTYPE = "sensor_msgs/msg/JointState"
+
+
+def recorder_at(rate: float, count: int, domain: int, env_for, out: Path,
+                publishers: int = 1) -> dict:
+    """Record ``count`` internals messages from each of ``publishers`` processes, each
+    publishing at ``rate`` Hz (0 = unpaced)."""
+    env = env_for(domain)
+    bag = out / f"rec_{int(rate)}_{publishers}"
+    log = out / f"recorder_{int(rate)}_{publishers}.log"
+    rec = start([PYTHON, "-m", "exo_afoftsmc.record", "--output", str(bag),
+                 "--topics", f"{TOPIC}:{MSGTYPE}"], env, log=log)
+    try:
+        _wait_for(log, "recording to", rec, 60.0)
+        args = [PYTHON, str(BENCH / "publisher.py"), "--rate", str(rate), "--count", str(count),
+                "--topic", TOPIC]
+        others = [start(args, env, capture=True) for _ in range(publishers - 1)]
+        pub = run_json(args, env, timeout=120 + count / 500)
+        for other in others:
+            text, _ = other.popen.communicate(timeout=120 + count / 500)
+            res = json.loads([ln for ln in text.splitlines() if ln.startswith("{")][-1])
+            pub["sent"] += res["sent"]
+            pub["rate"] += res["rate"]
+        t0 = time.perf_counter()
+        rec.stop(timeout=30.0)
+        pub["stop_s"] = time.perf_counter() - t0
+    finally:
+        rec.stop()
+    got = recorded_counts(log).get(TOPIC, 0)
+    pub.update(recorded=got, lost=pub["sent"] - got)
+    shutil.rmtree(bag, ignore_errors=True)
+    return pub
+
+
+def _payloads(count: int) -> list[bytes]:
+    import sys
+    sys.path.insert(0, str(BENCH))
+    from publisher import internals_message
+    from rclpy.serialization import serialize_message
+    base = [serialize_message(internals_message(k)) for k in range(1000)]
+    return [base[k % len(base)] for k in range(count)]
+
+
+def raw_writes(count: int, repeats: int = 3) -> dict:
+    """msgs/s writing ``count`` serialized internals messages: rosbags Writer (MCAP) and our
+    BagWriter (zstd, as the recorder), no middleware. Best of ``repeats``."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from exo_afoftsmc.bag_io import BagWriter
+    data = _payloads(count)
+    store = get_typestore(Stores.ROS2_JAZZY)
+    best = {"rosbags Writer (MCAP, uncompressed)": 0.0, "BagWriter (zstd, as exo_record)": 0.0}
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            writer = Writer(Path(tmp) / "rosbags", version=9, storage_plugin=StoragePlugin.MCAP)
+            with writer:
+                conn = writer.add_connection(TOPIC, MSGTYPE, typestore=store)
+                write = writer.write
+                for k, d in enumerate(data):
+                    write(conn, k * 1_000_000, d)
+            rate = count / (time.perf_counter() - t0)
+            best["rosbags Writer (MCAP, uncompressed)"] = max(
+                best["rosbags Writer (MCAP, uncompressed)"], rate)
+            t0 = time.perf_counter()
+            with BagWriter(Path(tmp) / "ours") as bw:
+                bw.add_topic(TOPIC, MSGTYPE)
+                write = bw.write
+                for k, d in enumerate(data):
+                    write(TOPIC, k * 1_000_000, d)
+            rate = count / (time.perf_counter() - t0)
+            best["BagWriter (zstd, as exo_record)"] = max(best["BagWriter (zstd, as exo_record)"],
+                                                          rate)
+    return best
+
+
+def analyzer(bag: Path, repeats: int = 3) -> dict:
+    """Seconds and msgs/s: load_run vs raw reads of the same bag (best of ``repeats``)."""
+    from rosbags.rosbag2 import Reader
+
+    from exo_afoftsmc import bag_io
+    info = bag_io.bag_info(bag)
+    total = int(info.get("message_count")
+                or sum(t.get("count", 0) for t in dict(info.get("topics") or {}).values()))
+    out: dict = {"messages": total}
+    timings = {}
+
+    def ours_raw():
+        n = 0
+        for _ in bag_io.read_raw(bag):
+            n += 1
+        return n
+
+    def rosbags_raw():
+        n = 0
+        with Reader(bag) as reader:
+            for _ in reader.messages():
+                n += 1
+        return n
+
+    def load():
+        from exo_afoftsmc.analysis import load_run
+        return load_run(bag)
+
+    for name, fn in (("raw read, bag_io.read_raw", ours_raw),
+                     ("raw read, rosbags Reader", rosbags_raw),
+                     ("analysis.load_run (decode + align per step)", load)):
+        best = float("inf")
+        try:
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                fn()
+                best = min(best, time.perf_counter() - t0)
+        except Exception as exc:  # noqa: BLE001 - the analyzer may be mid-change
+            timings[name] = {"error": f"{type(exc).__name__}: {exc}"}
+            continue
+        timings[name] = {"s": best, "msgs_per_s": total / best}
+    out["timings"] = timings
+    return out
