@@ -197,13 +197,13 @@ class ControllerNode(Node):
             self.pending = None
             self.get_logger().info("new gains applied")
         u = self.ctl.step(x, ref)
+        self._send(stamp, u)
         if self.p["publish_internals"]:
             vals = self._signal_values
             n = len(self.joints)
             vals[:n], vals[n:2 * n] = ref.q, ref.dq
             vals[2 * n:] = self.ctl.signals.ravel()
             self.pub_internals.publish(ros_io.make_joint_state(stamp, self.signal_names, position=vals))
-        self._send(stamp, u)
         elapsed = time.perf_counter_ns() - t0
         self.compute_ns[self.steps % len(self.compute_ns)] = elapsed
         if elapsed > self.dt * 1e9:
@@ -212,8 +212,8 @@ class ControllerNode(Node):
 
     def _send(self, stamp: int, u: np.ndarray, safe: bool = False) -> None:
         cmd = ros_io.make_joint_state(stamp, self.joints, effort=u)
-        self.pub_group.publish(Float64MultiArray(data=u.tolist()))
         self.pub_cmd.publish(cmd)
+        self.pub_group.publish(Float64MultiArray(data=u.tolist()))
         self.last_command, self.last_stamp = cmd, stamp
         self.safe_steps += safe
 
