@@ -227,9 +227,11 @@ class ControllerNode(Node):
             self.stale = True
             self.get_logger().error(f"no joint state for {self.p['state_timeout']} s: safe torque")
         u = self.ctl.safety.safe(np.zeros(4))
+        dt_ns = ros_io.step_to_ns(1, self.dt)
+        waited = int((time.monotonic() - self.last_state_wall) * 1e9) // dt_ns
+        stamp = self.last_stamp + max(waited - 1, 1) * dt_ns   # in the states' time base
         self.pub_group.publish(Float64MultiArray(data=u.tolist()))
-        self.pub_cmd.publish(ros_io.make_joint_state(self.get_clock().now().nanoseconds,
-                                                     self.joints, effort=u))
+        self.pub_cmd.publish(ros_io.make_joint_state(stamp, self.joints, effort=u))
         self.safe_steps += 1
 
     def reset_memory(self, why: str) -> None:
