@@ -69,8 +69,11 @@ CONTROLLER_NODE_PARAMS = CONTROLLER_PARAMS + [
     ParamSpec("trigger", "state", "state: answer every joint state | timer: own 1 kHz timer on the latest state",
               choices=("state", "timer")),
     ParamSpec("publish_internals", True, "publish the law's internals every step"),
-    ParamSpec("recorders", 0, "listen to states only once each output topic has this many "
-              "subscribers besides the plant (so a recorder misses nothing)", 0, 100),
+    ParamSpec("autostart", True, "configure and activate at start (false: wait for the "
+              "lifecycle transitions, e.g. ros2 lifecycle set /exo_controller configure)"),
+    ParamSpec("recorders", 0, "answer states only once this many recorders (nodes subscribed to "
+              "the internals) are matched on every output, so they miss nothing (0 = don't wait)",
+              0, 100),
     ParamSpec("state_timeout", 0.05, "real time (use_sim_time false): joint states older than "
               "this [s] make the controller command the safe torque", 0.0005, 60.0),
     ParamSpec("recovery", "auto", "after a stale-state or e-stop fault: auto (resume when data "

@@ -1,4 +1,4 @@
-"""``exo_controller``: the 1 kHz sliding-mode controller as a ROS 2 node.
+"""``exo_controller``: the 1 kHz sliding-mode controller as a managed (lifecycle) ROS 2 node.
 
 Per state on ``/joint_states`` it samples the reference trajectory at the state's stamp,
 calls the law and its safety filter once (``u = controller.step(x, ref)``) and publishes the
@@ -6,17 +6,35 @@ torques as a JointState effort command (stamp = the state's), as std_msgs/Float6
 ``/effort_controller/commands`` (ros2_control JointGroupEffortController), and its internals
 on ``/exo_controller/internals`` (a JointState whose names label each signal).
 
+Lifecycle (as ros2_control controllers): configure loads the parameters and builds the law and
+its nominal model; activate starts tracking; deactivate commands the safe torque (every state
+is then answered with it); cleanup and shutdown leave the safe torque as the last command.
+``autostart: true`` (default) configures and activates at start.
+
+Start-up: the node answers states once it has a reference and, when ``recorders`` > 0, once
+that many recorders are matched on every output. It never waits for a particular consumer:
+a ros2_control robot, the simulated plant or nobody may listen.
+
+Time: states may be stamped with simulated time kT or with a robot's wall clock (epoch). The
+reference follows joint_trajectory_controller's convention: ``header.stamp`` 0 = start at the
+first state after it arrived, otherwise at ``header.stamp``; ``time_from_start`` is relative
+to that start.
+
 Safety: ``~/enable`` (std_srvs/SetBool) and the latched e-stop topic ``/exo/estop``
 (std_msgs/Bool) force the safe torque; in real time a state older than ``state_timeout`` does
 too. Bad messages are rejected (counted per cause, logged once per cause) and answered with
-the safe torque; they never reach the law.
+the safe torque; they never reach the law. An unexpected error in the step latches a fault
+(safe torque until ``~/enable true``). On every exit (SIGINT, SIGTERM, an error) the last
+command on both command topics is zero torque, delivered before the node goes.
 """
 from __future__ import annotations
 
 import time
+import traceback
 
 import numpy as np
-from rclpy.node import Node
+from rclpy.duration import Duration
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray
 from std_srvs.srv import SetBool
@@ -32,27 +50,94 @@ from exo_reference.trajectory import TrajectorySampler
 NODE_PARAMS = CONTROLLER_NODE_PARAMS
 #: what cannot change while running (the law's structure); gains and limits can.
 _READ_ONLY = ("controller_type", "joint_names", "dt", "trigger", "publish_internals", "recorders",
-              "afoftsmc.memory", "afoftsmc.lambda", "start_enabled") + tuple(
+              "afoftsmc.memory", "afoftsmc.lambda", "start_enabled", "autostart") + tuple(
     s.name for s in CONTROLLER_PARAMS if s.name.startswith("model."))
 _CORE = tuple(s.name for s in CONTROLLER_PARAMS)
+#: the final safe command: how often it is sent, and how long its acknowledgement is awaited
+_FINAL_SENDS = 3
+_FINAL_ACK_S = 0.1
+_SUCCESS, _FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
 
 
-class ControllerNode(Node):
+class _Reference:
+    """The received trajectory placed on the states' time axis.
+
+    ``origin_ns`` is the start in the states' time base; the sampler holds times relative to
+    it (float seconds stay exact with epoch stamps). A trajectory stamped 0 waits for the
+    first state to be placed (``pending``) and is kept whole so that a time reset can place
+    it again."""
+
+    def __init__(self, dt: float) -> None:
+        self.dt = dt
+        self.sampler: TrajectorySampler | None = None
+        self.origin_ns = 0
+        self.pending: tuple[np.ndarray, ...] | None = None
+        self.on_receipt: tuple[np.ndarray, ...] | None = None
+
+    @property
+    def ready(self) -> bool:
+        return self.sampler is not None or self.pending is not None
+
+    def take(self, start_ns: int, points: tuple[np.ndarray, ...], now_ns: int | None) -> bool:
+        """Take a trajectory; True if it replaces the current one (not a continuation)."""
+        if start_ns == 0:
+            self.on_receipt = points
+            if now_ns is None:
+                self.pending = points
+                return self.sampler is not None
+            start_ns = now_ns
+        else:
+            self.on_receipt = None
+        return self._place(start_ns, points)
+
+    def _place(self, start_ns: int, points: tuple[np.ndarray, ...]) -> bool:
+        times, q, dq, ddq = points
+        self.pending = None
+        if self.sampler is not None:
+            rel = times + (start_ns - self.origin_ns) * 1e-9
+            if rel[0] > self.sampler.start:
+                self.sampler.extend(rel, q, dq, ddq)
+                return False
+        self.sampler = TrajectorySampler(times, q, dq, ddq, self.dt)
+        self.origin_ns = start_ns
+        return True
+
+    def place_pending(self, now_ns: int) -> bool:
+        return self._place(now_ns, self.pending) if self.pending is not None else False
+
+    def restart(self, now_ns: int) -> None:
+        """After a time reset: a trajectory that started on receipt starts again now."""
+        if self.on_receipt is not None:
+            self.sampler = None
+            self._place(now_ns, self.on_receipt)
+
+    def sample(self, stamp_ns: int):
+        return self.sampler.sample((stamp_ns - self.origin_ns) * 1e-9)
+
+    def forget_before(self, stamp_ns: int) -> None:
+        if self.sampler is not None:
+            self.sampler.discard_before((stamp_ns - self.origin_ns) * 1e-9 - 1.0)
+
+
+class ControllerNode(LifecycleNode):
     prog = "exo_controller"
 
     def __init__(self) -> None:
         super().__init__("exo_controller")
         self.p = ros_io.declare_parameters(self, NODE_PARAMS, read_only=_READ_ONLY)
-        self.ctl = build_controller({k: self.p[k] for k in _CORE})
         self.dt = self.p["dt"]
         self.joints = list(self.p["joint_names"])
         self.realtime = not self.get_parameter("use_sim_time").value
-        self.state_map = ros_io.JointMap(self.joints, ros_io.STATE_TOPIC)
-        self.sampler: TrajectorySampler | None = None
-        self.pending = None
+        self.ctl = build_controller({k: self.p[k] for k in _CORE})
+        self.configured = False
+        self.active = False
         self.enabled = self.p["start_enabled"]
         self.estop = False
         self.stale = False
+        self.fault: str | None = None
+        self.reference_lost = False
+        self.reference = _Reference(self.dt)
+        self.pending = None
         self.last_stamp = -1
         self.last_x = np.zeros(4)
         self.last_state_wall = time.monotonic()
@@ -60,43 +145,93 @@ class ControllerNode(Node):
         self.steps = 0
         self.safe_steps = 0
         self.rejected: dict[str, int] = {}
-        self.events: dict[str, int] = {"time_resets": 0, "memory_resets": 0}
+        self.events: dict[str, int] = {"time_resets": 0, "memory_resets": 0, "faults": 0}
         self.compute_ns = np.zeros(4096, dtype=np.int64)
         self.deadline_misses = 0
         self.latest_state: JointState | None = None
+        self.state_sub = None
+        self._entities: list[object] = []
+        self.create_service(SetBool, "~/enable", self.on_enable)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        if self.p["autostart"]:
+            self.trigger_configure()
+            self.trigger_activate()
+
+    # ------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self.p = ros_io.parameter_changes(
+                [self.get_parameter(s.name) for s in NODE_PARAMS], NODE_PARAMS, self.p)
+            self.ctl = build_controller({k: self.p[k] for k in _CORE})
+        except ParameterError as exc:
+            self.get_logger().error(f"configure failed: {exc}")
+            return _FAILURE
+        self.state_map = ros_io.JointMap(self.joints, ros_io.STATE_TOPIC)
         self.signal_names = [f"{g}/{j}" for g in ("q_d", "dq_d") + tuple(self.ctl.signal_groups)
                              for j in self.joints]
         self._signal_values = np.zeros(len(self.signal_names))
-
         self.pub_cmd = self.create_publisher(JointState, ros_io.COMMAND_TOPIC, ros_io.LOOP_QOS)
         self.pub_group = self.create_publisher(Float64MultiArray, ros_io.GROUP_COMMAND_TOPIC,
                                                ros_io.LOOP_QOS)
         self.pub_internals = self.create_publisher(JointState, ros_io.INTERNALS_TOPIC, ros_io.LOOP_QOS)
         self.pub_diag = self.create_publisher(ros_io.DiagnosticArray, ros_io.DIAGNOSTICS_TOPIC,
                                               ros_io.DIAGNOSTICS_QOS)
-        self.create_subscription(JointTrajectory, ros_io.REFERENCE_TOPIC, self.on_reference,
-                                 ros_io.LATCHED_QOS)
-        self.create_subscription(Bool, ros_io.ESTOP_TOPIC, self.on_estop, ros_io.LATCHED_QOS)
-        self.create_service(SetBool, "~/enable", self.on_enable)
-        self.state_sub = None
+        self._entities = [
+            self.pub_cmd, self.pub_group, self.pub_internals, self.pub_diag,
+            self.create_subscription(JointTrajectory, ros_io.REFERENCE_TOPIC, self.on_reference,
+                                     ros_io.LATCHED_QOS),
+            self.create_subscription(Bool, ros_io.ESTOP_TOPIC, self.on_estop, ros_io.LATCHED_QOS),
+            self.create_timer(1.0, self.publish_diagnostics, clock=ros_io.steady_clock()),
+        ]
         self._ready_timer = self.create_timer(0.02, self.try_ready, clock=ros_io.steady_clock())
+        self._entities.append(self._ready_timer)
         if self.realtime:
-            self.create_timer(self.dt, self.state_watchdog, clock=ros_io.steady_clock())
-        self.add_on_set_parameters_callback(self.on_set_parameters)
-        self.create_timer(1.0, self.publish_diagnostics)
-        self.get_logger().info(f"{self.ctl.name} controller, joints {self.joints}, dt {self.dt} s, "
-                               f"{'real time' if self.realtime else 'simulated time'}")
+            self._entities.append(self.create_timer(self.dt, self.state_watchdog,
+                                                    clock=ros_io.steady_clock()))
+        self.configured = True
+        self.get_logger().info(f"{self.ctl.name} controller configured, joints {self.joints}, "
+                               f"dt {self.dt} s, {'real time' if self.realtime else 'simulated time'}")
+        return _SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = True
+        self.reset_memory("activated")
+        self.get_logger().info("activated")
+        return _SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = False
+        self.send_final("deactivated")
+        return _SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.send_final("cleaned up")
+        self._destroy_entities()
+        return _SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = False
+        if self.configured:
+            self.send_final("shut down")
+            self._destroy_entities()
+        return _SUCCESS
+
+    def _destroy_entities(self) -> None:
+        for entity in self._entities + ([self.state_sub] if self.state_sub else []):
+            for destroy in (self.destroy_publisher, self.destroy_subscription, self.destroy_timer):
+                if destroy(entity):
+                    break
+        self._entities, self.state_sub, self.configured = [], None, False
+        self.reference = _Reference(self.dt)
+        self.last_stamp, self.last_command = -1, None
 
     # ------------------------------------------------------------ inputs
     def on_reference(self, msg: JointTrajectory) -> None:
         try:
-            times, q, dq, ddq = ros_io.trajectory_to_arrays(msg, self.joints)
-            if self.sampler is not None and times[0] > self.sampler.start:
-                self.sampler.extend(times, q, dq, ddq)
-                self.sampler.discard_before(self.last_stamp * 1e-9 - 1.0)
-                return
-            replaced = self.sampler is not None
-            self.sampler = TrajectorySampler(times, q, dq, ddq, self.dt)
+            points = ros_io.trajectory_to_arrays(msg, self.joints)
+            now = self.last_stamp if self.last_stamp >= 0 and not self.stale else None
+            replaced = self.reference.take(ros_io.stamp_to_ns(msg.header.stamp), points, now)
+            self.reference.forget_before(max(self.last_stamp, 0))
         except ExoError as exc:
             self._reject("bad trajectory", str(exc))
             return
@@ -118,30 +253,46 @@ class ControllerNode(Node):
                 self.reset_memory("e-stop cleared")
 
     def on_enable(self, request, response):
-        was = self.enabled
+        was = self.enabled and self.fault is None
         self.enabled = bool(request.data)
-        if self.enabled and not was:
-            self.reset_memory("re-enabled")
+        if self.enabled:
+            self.fault = None
+            if not was:
+                self.reset_memory("re-enabled")
         response.success = not (self.enabled and self.estop)
         response.message = ("enabled" if self.enabled else "disabled") + (
             " (e-stop active: safe torque until cleared)" if self.estop else "")
         self.get_logger().info(f"~/enable {request.data}: {response.message}")
         return response
 
+    def _recorders_matched(self) -> bool:
+        """Each output is matched to every node that subscribes to the internals (the
+        recorders), and there are at least ``recorders`` of them."""
+        want = self.p["recorders"]
+        if want == 0:
+            return True
+        recorders = {(i.node_namespace, i.node_name)
+                     for i in self.get_subscriptions_info_by_topic(ros_io.INTERNALS_TOPIC)}
+        if len(recorders) < want:
+            return False
+        for pub in (self.pub_cmd, self.pub_group, self.pub_internals):
+            infos = self.get_subscriptions_info_by_topic(pub.topic_name)
+            if not recorders <= {(i.node_namespace, i.node_name) for i in infos} \
+                    or pub.get_subscription_count() < len(infos):
+                return False
+        return True
+
     def try_ready(self) -> None:
-        """Listen to states only once the reference is here and every output is matched,
-        so the first state is answered and the answer is delivered (and recorded)."""
-        r = self.p["recorders"]
-        if (self.sampler is None or self.pub_cmd.get_subscription_count() < 1 + r
-                or self.pub_group.get_subscription_count() < r
-                or (self.p["publish_internals"] and self.pub_internals.get_subscription_count() < r)):
+        """Listen to states once the reference is here (and the recorders, if any, are
+        matched), so that the first state is answered and every answer recorded."""
+        if not self.reference.ready or not self._recorders_matched():
             return
         self._ready_timer.cancel()
         self.state_sub = self.create_subscription(JointState, ros_io.STATE_TOPIC, self.on_state,
                                                   ros_io.LOOP_QOS)
         if self.p["trigger"] == "timer":
-            self.create_timer(self.dt, self.on_timer)
-        self.get_logger().info("reference received and outputs matched: listening to states")
+            self._entities.append(self.create_timer(self.dt, self.on_timer))
+        self.get_logger().info("reference received: listening to states")
 
     # ------------------------------------------------------------ the step
     def on_state(self, msg: JointState) -> None:
@@ -160,12 +311,8 @@ class ControllerNode(Node):
         if stamp == self.last_stamp and self.last_command is not None:
             self.pub_cmd.publish(self.last_command)
             return
-        if stamp < self.last_stamp:
-            if self.last_stamp - stamp < self.p["time_jump_threshold"] * 1e9:
-                self._reject("out-of-order stamp", f"state stamped {stamp} ns after {self.last_stamp} ns")
-                return
-            self.events["time_resets"] += 1
-            self.reset_memory(f"time jumped back from {self.last_stamp} to {stamp} ns")
+        if self.last_stamp >= 0 and not self._time_ok(stamp):
+            return
         t0 = time.perf_counter_ns()
         try:
             x = ros_io.joint_state_to_state(msg, self.state_map)
@@ -183,20 +330,29 @@ class ControllerNode(Node):
                 self.enabled = False
             else:
                 self.reset_memory("joint states back")
-        if not self.enabled or self.estop:
+        if self.reference.place_pending(stamp):
+            self.reset_memory("new trajectory")
+        if not (self.active and self.enabled) or self.estop or self.fault is not None:
             self._send(stamp, self.ctl.safety.safe(x), safe=True)
             return
         try:
-            ref = self.sampler.sample(stamp * 1e-9)
+            ref = self.reference.sample(stamp)
         except InputError as exc:
             self._reject("no reference", str(exc))
+            self.reference_lost = True
             self._send(stamp, self.ctl.safety.safe(x), safe=True)
             return
+        self.reference_lost = False
         if self.pending is not None:
             self.ctl.update_config(*self.pending)
             self.pending = None
             self.get_logger().info("new gains applied")
-        u = self.ctl.step(x, ref)
+        try:
+            u = self.ctl.step(x, ref)
+        except Exception as exc:  # noqa: BLE001 - any failure of the law must end in the safe torque
+            self._latch_fault(exc)
+            self._send(stamp, self.ctl.safety.safe(x), safe=True)
+            return
         self._send(stamp, u)
         if self.p["publish_internals"]:
             vals = self._signal_values
@@ -210,6 +366,28 @@ class ControllerNode(Node):
             self.deadline_misses += 1
         self.steps += 1
 
+    def _time_ok(self, stamp: int) -> bool:
+        """False for a small step back in time (rejected); a jump by more than
+        ``time_jump_threshold`` either way is a time reset: memory cleared."""
+        jump = self.p["time_jump_threshold"] * 1e9
+        if stamp < self.last_stamp:
+            if self.last_stamp - stamp < jump:
+                self._reject("out-of-order stamp", f"state stamped {stamp} ns after {self.last_stamp} ns")
+                return False
+            self.events["time_resets"] += 1
+            self.reference.restart(stamp)
+            self.reset_memory(f"time jumped back from {self.last_stamp} to {stamp} ns")
+        elif stamp - self.last_stamp > jump and not self.stale:
+            self.events["time_resets"] += 1
+            self.reset_memory(f"time jumped forward from {self.last_stamp} to {stamp} ns")
+        return True
+
+    def _latch_fault(self, exc: BaseException) -> None:
+        self.fault = f"{type(exc).__name__}: {exc}"
+        self.events["faults"] += 1
+        self.get_logger().error(f"FAULT in the control step, safe torque until ~/enable true: "
+                                f"{self.fault}\n{traceback.format_exc()}")
+
     def _send(self, stamp: int, u: np.ndarray, safe: bool = False) -> None:
         cmd = ros_io.make_joint_state(stamp, self.joints, effort=u)
         self.pub_cmd.publish(cmd)
@@ -218,7 +396,8 @@ class ControllerNode(Node):
         self.safe_steps += safe
 
     def state_watchdog(self) -> None:
-        """Real time only: no state for ``state_timeout`` → safe torque, every period."""
+        """Real time only: no state for ``state_timeout`` → safe torque, every period
+        (damping acts on the last measured velocity)."""
         if self.state_sub is None or self.last_stamp < 0:
             return
         if time.monotonic() - self.last_state_wall <= self.p["state_timeout"]:
@@ -226,13 +405,44 @@ class ControllerNode(Node):
         if not self.stale:
             self.stale = True
             self.get_logger().error(f"no joint state for {self.p['state_timeout']} s: safe torque")
-        u = self.ctl.safety.safe(np.zeros(4))
+        u = self.ctl.safety.safe(self.last_x)
         dt_ns = ros_io.step_to_ns(1, self.dt)
         waited = int((time.monotonic() - self.last_state_wall) * 1e9) // dt_ns
         stamp = self.last_stamp + max(waited - 1, 1) * dt_ns   # in the states' time base
         self.pub_group.publish(Float64MultiArray(data=u.tolist()))
         self.pub_cmd.publish(ros_io.make_joint_state(stamp, self.joints, effort=u))
         self.safe_steps += 1
+
+    def send_final(self, why: str) -> None:
+        """Zero torque on both command topics, published ``_FINAL_SENDS`` times one period
+        apart (reliable QoS: a reader that is matched receives it), then an acknowledgement
+        wait of at most ``_FINAL_ACK_S`` (Fast DDS acknowledges on its heartbeat, up to 3 s
+        later, so its absence is reported, not waited for).
+
+        Zero, not damping: a ros2_control effort controller holds the last command forever,
+        and a held damping torque is a constant push. The JointState copy answers the last
+        state again (its stamp)."""
+        if not self.configured or self.last_stamp < 0:
+            return
+        u = np.zeros(len(self.joints))
+        cmd = ros_io.make_joint_state(self.last_stamp, self.joints, effort=u)
+        try:
+            for k in range(_FINAL_SENDS):
+                if k:
+                    time.sleep(self.dt)
+                self.pub_group.publish(Float64MultiArray(data=u.tolist()))
+                self.pub_cmd.publish(cmd)
+            acked = all([pub.wait_for_all_acked(Duration(seconds=_FINAL_ACK_S))
+                         for pub in (self.pub_group, self.pub_cmd)])
+        except Exception as exc:  # noqa: BLE001 - report, never mask the shutdown
+            self.get_logger().error(f"could not send the final safe command ({why}): {exc}")
+            return
+        self.last_command = cmd
+        self.get_logger().info(
+            f"{why}: zero torque sent {_FINAL_SENDS}x on {ros_io.GROUP_COMMAND_TOPIC} "
+            f"({self.pub_group.get_subscription_count()} readers) and {ros_io.COMMAND_TOPIC} "
+            f"({self.pub_cmd.get_subscription_count()}), "
+            + ("acknowledged" if acked else "acknowledgement pending"))
 
     def reset_memory(self, why: str) -> None:
         self.ctl.reset()
@@ -259,13 +469,21 @@ class ControllerNode(Node):
             self.get_logger().warn(f"rejected ({cause}): {detail} (further ones are counted)")
 
     def mode(self) -> str:
+        if not self.configured:
+            return "unconfigured"
         if self.estop:
             return "e-stop"
+        if self.fault is not None:
+            return "fault"
+        if not self.active:
+            return "inactive"
         if not self.enabled:
             return "disabled"
         if self.stale:
             return "stale states"
-        return "running" if self.state_sub is not None else "waiting for reference/plant"
+        if self.reference_lost:
+            return "no reference"
+        return "running" if self.state_sub is not None else "waiting for reference"
 
     def stats(self) -> dict[str, object]:
         n = min(self.steps, len(self.compute_ns))
@@ -275,6 +493,8 @@ class ControllerNode(Node):
                                   "deadline_misses": self.deadline_misses,
                                   "rejected": dict(self.rejected), **self.events,
                                   "limits": self.ctl.safety.count_table()}
+        if self.fault is not None:
+            out["fault"] = self.fault
         if n:
             out.update(compute_us_median=round(float(np.median(us)), 1),
                        compute_us_p99=round(float(np.percentile(us, 99)), 1),
@@ -283,13 +503,16 @@ class ControllerNode(Node):
 
     def publish_diagnostics(self) -> None:
         mode = self.mode()
-        level = ("error" if mode in ("e-stop", "stale states") else
-                 "warn" if self.rejected or mode == "disabled" else "ok")
+        level = ("error" if mode in ("e-stop", "stale states", "fault", "no reference") else
+                 "warn" if self.rejected or mode in ("disabled", "inactive") else "ok")
         self.pub_diag.publish(ros_io.diagnostics(self.get_clock().now().nanoseconds,
                                                  "exo_controller: loop", ros_io.LEVELS[level],
                                                  mode, self.stats()))
 
     def close(self) -> None:
+        """On every exit: the final safe command, then the statistics."""
+        self.active = False
+        self.send_final("stopping")
         self.get_logger().info(f"stats: {self.stats()}")
 
 

@@ -18,12 +18,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import signal
 import sys
 import time
 from datetime import datetime
 from pathlib import Path
-from types import FrameType
 from typing import Any, Callable, Mapping, Sequence
 
 import rclpy
@@ -41,6 +39,7 @@ from exo_afoftsmc.bag_io import (
     DEFAULT_CHUNK_SIZE, BagWriter, known_type, normalize_msgtype, repair_bag,
 )
 from exo_afoftsmc.errors import BagError
+from exo_afoftsmc.ros_io import StopRequest
 
 NODE_NAME = "exo_record"
 DEFAULT_TOPICS: dict[str, str] = {
@@ -264,21 +263,6 @@ def make_executor() -> Executor:
         return EventsExecutor()
     except (ImportError, AttributeError, RuntimeError):
         return SingleThreadedExecutor()
-
-
-class StopRequest:
-    """Set by SIGINT, SIGTERM or ``~/stop``; read by the spin loop between callbacks."""
-
-    def __init__(self) -> None:
-        self.requested = False
-
-    def __call__(self, _signum: int = 0, _frame: FrameType | None = None) -> None:
-        self.requested = True
-
-    def install(self) -> None:
-        """Handles SIGINT and SIGTERM by only raising the flag: no write is ever interrupted."""
-        signal.signal(signal.SIGINT, self)
-        signal.signal(signal.SIGTERM, self)
 
 
 def _spin(stop: StopRequest, executor: Executor) -> None:

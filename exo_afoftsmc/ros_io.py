@@ -4,7 +4,10 @@ Nothing here knows any control math."""
 from __future__ import annotations
 
 import math
+import signal
 import sys
+import traceback
+from types import FrameType
 from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
@@ -233,7 +236,10 @@ def make_trajectory(joint_names: Sequence[str], times: np.ndarray, q: np.ndarray
 
 def trajectory_to_arrays(msg: JointTrajectory, joints: Sequence[str],
                          source: str = REFERENCE_TOPIC) -> tuple[np.ndarray, ...]:
-    """(times [s, absolute], q, dq, ddq) of a JointTrajectory, columns ordered by ``joints``."""
+    """(times, q, dq, ddq) of a JointTrajectory, columns ordered by ``joints``.
+
+    ``times`` are the points' ``time_from_start`` [s], relative to ``header.stamp``
+    (joint_trajectory_controller's convention: stamp 0 = start on receipt)."""
     names = list(msg.joint_names)
     missing = [j for j in joints if j not in names]
     if missing:
@@ -242,12 +248,11 @@ def trajectory_to_arrays(msg: JointTrajectory, joints: Sequence[str],
         raise InputError(source, f"needs at least 2 points, got {len(msg.points)}")
     idx = [names.index(j) for j in joints]
     n = len(names)
-    t0 = stamp_to_ns(msg.header.stamp) * 1e-9
     times = np.empty(len(msg.points))
     q = np.empty((len(msg.points), len(joints)))
     dq, ddq = np.empty_like(q), np.empty_like(q)
     for k, p in enumerate(msg.points):
-        times[k] = t0 + p.time_from_start.sec + p.time_from_start.nanosec * 1e-9
+        times[k] = p.time_from_start.sec + p.time_from_start.nanosec * 1e-9
         for field, arr in (("positions", q), ("velocities", dq), ("accelerations", ddq)):
             values = getattr(p, field)
             if len(values) != n:
@@ -290,9 +295,37 @@ def make_executor():
         return SingleThreadedExecutor()
 
 
-def spin(executor, done=None, timeout_sec: float = 0.1) -> None:
-    """Spin until shutdown (SIGINT/SIGTERM) or until the future ``done`` completes."""
-    while rclpy.ok() and (done is None or not done.done()):
+class StopRequest:
+    """Set by SIGINT, SIGTERM (or a node's stop service); read by the spin loop between
+    callbacks, so that no callback is interrupted and the ROS context is still valid when
+    the nodes close (a controller must still publish its final safe command then)."""
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    def __call__(self, _signum: int = 0, _frame: FrameType | None = None) -> None:
+        self.requested = True
+
+    def install(self) -> None:
+        signal.signal(signal.SIGINT, self)
+        signal.signal(signal.SIGTERM, self)
+
+
+def init_without_signal_handlers(args: Sequence[str] | None = None) -> StopRequest:
+    """``rclpy.init`` that leaves SIGINT/SIGTERM to a :class:`StopRequest` (rclpy's own
+    handlers shut the context down at once, before a node can send anything)."""
+    from rclpy.signals import SignalHandlerOptions
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopRequest()
+    stop.install()
+    return stop
+
+
+def spin(executor, done=None, timeout_sec: float = 0.1, stop: StopRequest | None = None) -> None:
+    """Spin until shutdown, a ``stop`` request (SIGINT/SIGTERM) or until the future ``done``
+    completes."""
+    while (rclpy.ok() and (done is None or not done.done())
+           and (stop is None or not stop.requested)):
         executor.spin_once(timeout_sec=timeout_sec)
 
 
@@ -325,7 +358,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
         print(usage(getattr(factory, "prog", factory.__name__), doc, specs))
         return 0
     try:
-        rclpy.init(args=argv)
+        stop = init_without_signal_handlers(argv)
     except Exception as exc:  # rcl reports a bad params file or argument here
         print(f"[ERROR] cannot start: {exc}", file=sys.stderr, flush=True)
         return 2
@@ -336,7 +369,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
         node = factory()
         executor.add_node(node)
         done = getattr(node, "done", None)
-        spin(executor, done)
+        spin(executor, done, stop=stop)
         if done is not None and done.done():
             code = done.result()
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -346,6 +379,9 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
         code = 2
     except ExoError as exc:
         print(f"[ERROR] {exc}", file=sys.stderr, flush=True)
+        code = 1
+    except Exception:  # anything else: still close (a controller's final safe command)
+        print(f"[ERROR] {traceback.format_exc()}", file=sys.stderr, flush=True)
         code = 1
     finally:
         if node is not None:

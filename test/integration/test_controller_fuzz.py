@@ -3,7 +3,6 @@ node's message handling (in process) never raise, and every torque it sends is f
 within its limits."""
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
@@ -104,16 +103,18 @@ def test_random_messages_never_crash_nor_make_a_bad_torque(controller, messages)
         assert u.shape == (2,)
         assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= LIMIT), u
     sent.clear()
-    assert node.sampler is not None and math.isfinite(node.sampler.end)
+    assert node.reference.ready
 
 
 def test_the_fuzzed_handler_does_compute_real_commands(controller):
     node, sent = controller
     gait = GaitReference()
-    q, dq, _ = gait.evaluate(np.array([21.5]))
+    node.estop, node.enabled, node.last_stamp, node.stale = False, True, -1, False
+    times, q, dq, ddq = sample_points(gait, 0.0, 20.0, 0.01)
+    node.on_reference(ros_io.make_trajectory(node.joints, times, q, dq, ddq, start_ns=10**9))
+    q, dq, _ = gait.evaluate(np.array([18.5]))     # the trajectory starts at t = 1 s
     msg = JointState(name=list(node.joints), position=list(q[0] + 0.02), velocity=list(dq[0]))
     msg.header.stamp = ros_io.ns_to_stamp(int(19.5e9))
-    node.estop, node.enabled, node.last_stamp = False, True, -1
     node.answer(msg)
     assert sent and np.all(np.isfinite(sent[-1])) and np.any(sent[-1] != 0)
     sent.clear()

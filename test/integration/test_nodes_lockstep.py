@@ -34,10 +34,16 @@ def test_one_state_and_one_command_per_step_with_consecutive_stamps(ros_run):
     _, _, bag = ros_run
     steps = 3000
     for topic in ("/joint_states", "/exo_controller/effort_command", "/exo_controller/internals"):
-        st = stamps(bag[topic])
+        st = stamps(bag[topic])[:steps]
         assert len(st) == steps, topic
         np.testing.assert_array_equal(st, np.arange(steps) * T_NS, err_msg=topic)
-    assert len(bag["/effort_controller/commands"]) == steps
+    # after the last step: only the controller's final zero torque (answering the last state)
+    final = bag["/exo_controller/effort_command"][steps:]
+    assert len(final) == 3 and np.all(stamps(final) == (steps - 1) * T_NS)
+    assert all(list(m.effort) == [0.0, 0.0] for _, m in final)
+    assert len(stamps(bag["/joint_states"])) == len(stamps(bag["/exo_controller/internals"])) == steps
+    group = [list(m.data) for _, m in bag["/effort_controller/commands"]]
+    assert len(group) == steps + 3 and group[-3:] == [[0.0, 0.0]] * 3
     assert len(bag["/clock"]) == steps
     assert list(bag["/joint_states"][0][1].name) == JOINTS
 
@@ -47,7 +53,7 @@ def test_ros_loop_reproduces_offline_loop(ros_run):
     offline = load_scenario(controller, CASE).run()
     q = by_name(bag["/joint_states"], "position", JOINTS)
     dq = by_name(bag["/joint_states"], "velocity", JOINTS)
-    u = by_name(bag["/exo_controller/effort_command"], "effort", JOINTS)
+    u = by_name(bag["/exo_controller/effort_command"][:len(offline.u)], "effort", JOINTS)
     np.testing.assert_allclose(q, offline.x[:, :2], atol=1e-9)
     np.testing.assert_allclose(dq, offline.x[:, 2:], atol=1e-7)
     np.testing.assert_allclose(u, offline.u, atol=1e-6 * max(1.0, np.abs(offline.u).max()))
@@ -61,8 +67,8 @@ def test_ros_loop_reproduces_offline_loop(ros_run):
 
 def test_applied_effort_in_next_state_equals_command(ros_run):
     _, _, bag = ros_run
-    u = by_name(bag["/exo_controller/effort_command"], "effort", JOINTS)
     applied = by_name(bag["/joint_states"], "effort", JOINTS)
+    u = by_name(bag["/exo_controller/effort_command"][:len(applied)], "effort", JOINTS)
     np.testing.assert_allclose(applied[1:], u[:-1], rtol=0, atol=0)
 
 
