@@ -6,7 +6,7 @@ exo_controller:
     controller_type: afoftsmc
     trigger: state                 # state: answer each state | timer: own 1 kHz timer
     publish_internals: true
-    recorders: 0                   # wait for this many extra subscribers on each output
+    recorders: 0                   # recorders to wait for on every output (0: start at once)
     # Safety (README "Safety"). The paper reports no saturation, so its scenario runs without
     # torque limits: set torque_limit (and a rate limit) for hardware.
     torque_limit: [.inf, .inf]     # N·m

@@ -44,7 +44,9 @@ def run(gait, law: ControlLaw, plant: Plant, steps: int, sensor=None) -> RunResu
 
     ``sensor`` (optional, e.g. :class:`exo_afoftsmc.sensor.Sensor`) sits between plant and
     law: the law answers ``y = sensor.step(x)`` instead of x. ``x`` in the result is always
-    the true state. Without a sensor the loop is exactly the plain one."""
+    the true state. Without a sensor the loop is exactly the plain one. A law with a
+    ``lead_time`` (delay compensation) gets the reference that far ahead; ``x_d`` in the
+    result is the reference at t."""
     dt = plant.config.dt
     t = np.arange(steps) * dt
     xs = np.empty((steps, 4))
@@ -53,9 +55,11 @@ def run(gait, law: ControlLaw, plant: Plant, steps: int, sensor=None) -> RunResu
     applied = np.empty((steps, 2))
     sigs = np.empty((steps,) + law.signals.shape)
     x = plant.x
+    lead = getattr(law, "lead_time", 0.0)
     for k in range(steps):
         ref = gait.sample(t[k])
-        u = law.step(x if sensor is None else sensor.step(x), ref)
+        u = law.step(x if sensor is None else sensor.step(x),
+                     gait.sample(t[k] + lead) if lead else ref)
         xs[k] = x
         xds[k] = ref.x_d
         us[k] = u

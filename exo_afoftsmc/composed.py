@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
         ros_args = ["exo_composed", "--ros-args"]
         for f in params_files(args, overlay):
             ros_args += ["--params-file", str(f)]
-        rclpy.init(args=ros_args)
+        stop = ros_io.init_without_signal_handlers(ros_args)
         executor = ros_io.make_executor()
         nodes = []
         code = 0
@@ -125,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
                 nodes.append(cls())
                 executor.add_node(nodes[-1])
             plant = nodes[-1]
-            ros_io.spin(executor, plant.done)
+            ros_io.spin(executor, plant.done, stop=stop)
             if plant.done.done():
                 code = plant.done.result()
         except (KeyboardInterrupt, ExternalShutdownException):

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping
 
+from exo_afoftsmc.delay import DELAY_COMPENSATIONS, StatePredictor
 from exo_afoftsmc.errors import ParameterError
 from exo_afoftsmc.param_spec import ParamSpec, resolve
 from exo_afoftsmc.safety import SAFE_TORQUES, SafeController, SafetyConfig, SafetyFilter
@@ -62,6 +63,12 @@ CONTROLLER_PARAMS = [
     ParamSpec("ftsmc.q_c", 50.0, "Gao reaching-law rate q_c (not given)", 0.0, 1e6),
     ParamSpec("ftsmc.literal_eq51", False, "use eq (51) as printed (unstable) instead of the corrected form"),
     *SAFETY_PARAMS,
+    ParamSpec("delay_compensation", "none", "none | predict: compute the law on the state "
+              "predicted delay_steps ahead with the nominal model and the commands sent (for the "
+              "one-sample delay of real hardware; the paper's configs use none)",
+              choices=DELAY_COMPENSATIONS),
+    ParamSpec("delay_steps", 1, "delay_compensation predict: control periods of delay to "
+              "predict over (1 = a command applied from the next update)", 1, 20),
 ]
 
 #: The exo_controller node's full table: the core parameters plus the node-only ones.
@@ -133,8 +140,11 @@ def safety_config(p: Mapping[str, Any]) -> SafetyConfig:
 def build_controller(overrides: Mapping[str, Any] | None = None) -> SafeController:
     """The law followed by its safety filter, as the controller node runs it."""
     p = resolve(CONTROLLER_PARAMS, overrides)
-    law = make_law(p["controller_type"], nominal_model(p), law_configs(p))
-    return SafeController(law, SafetyFilter(safety_config(p)))
+    model = nominal_model(p)
+    law = make_law(p["controller_type"], model, law_configs(p))
+    predictor = (StatePredictor(model, p["delay_steps"])
+                 if p["delay_compensation"] == "predict" else None)
+    return SafeController(law, SafetyFilter(safety_config(p)), predictor)
 
 
 def build_law(overrides: Mapping[str, Any] | None = None) -> ControlLaw:

@@ -50,7 +50,8 @@ from exo_reference.trajectory import TrajectorySampler
 NODE_PARAMS = CONTROLLER_NODE_PARAMS
 #: what cannot change while running (the law's structure); gains and limits can.
 _READ_ONLY = ("controller_type", "joint_names", "dt", "trigger", "publish_internals", "recorders",
-              "afoftsmc.memory", "afoftsmc.lambda", "start_enabled", "autostart") + tuple(
+              "afoftsmc.memory", "afoftsmc.lambda", "start_enabled", "autostart",
+              "delay_compensation", "delay_steps") + tuple(
     s.name for s in CONTROLLER_PARAMS if s.name.startswith("model."))
 _CORE = tuple(s.name for s in CONTROLLER_PARAMS)
 #: the final safe command: how often it is sent, and how long its acknowledgement is awaited
@@ -150,6 +151,7 @@ class ControllerNode(LifecycleNode):
         self.deadline_misses = 0
         self.latest_state: JointState | None = None
         self.state_sub = None
+        self.listening = False
         self._entities: list[object] = []
         self.create_service(SetBool, "~/enable", self.on_enable)
         self.add_on_set_parameters_callback(self.on_set_parameters)
@@ -166,6 +168,7 @@ class ControllerNode(LifecycleNode):
         except ParameterError as exc:
             self.get_logger().error(f"configure failed: {exc}")
             return _FAILURE
+        self.lead_ns = round(self.ctl.lead_time * 1e9)
         self.state_map = ros_io.JointMap(self.joints, ros_io.STATE_TOPIC)
         self.signal_names = [f"{g}/{j}" for g in ("q_d", "dq_d") + tuple(self.ctl.signal_groups)
                              for j in self.joints]
@@ -188,6 +191,7 @@ class ControllerNode(LifecycleNode):
         if self.realtime:
             self._entities.append(self.create_timer(self.dt, self.state_watchdog,
                                                     clock=ros_io.steady_clock()))
+            self._subscribe_states()
         self.configured = True
         self.get_logger().info(f"{self.ctl.name} controller configured, joints {self.joints}, "
                                f"dt {self.dt} s, {'real time' if self.realtime else 'simulated time'}")
@@ -221,12 +225,13 @@ class ControllerNode(LifecycleNode):
             for destroy in (self.destroy_publisher, self.destroy_subscription, self.destroy_timer):
                 if destroy(entity):
                     break
-        self._entities, self.state_sub, self.configured = [], None, False
+        self._entities, self.state_sub, self.configured, self.listening = [], None, False, False
         self.reference = _Reference(self.dt)
         self.last_stamp, self.last_command = -1, None
 
     # ------------------------------------------------------------ inputs
     def on_reference(self, msg: JointTrajectory) -> None:
+        first = not self.reference.ready
         try:
             points = ros_io.trajectory_to_arrays(msg, self.joints)
             now = self.last_stamp if self.last_stamp >= 0 and not self.stale else None
@@ -235,6 +240,9 @@ class ControllerNode(LifecycleNode):
         except ExoError as exc:
             self._reject("bad trajectory", str(exc))
             return
+        if first:
+            self.get_logger().info(f"reference received: {len(msg.points)} points, "
+                                   f"stamp {ros_io.stamp_to_ns(msg.header.stamp)} ns")
         if replaced:
             self.reset_memory("new trajectory")
 
@@ -282,20 +290,33 @@ class ControllerNode(LifecycleNode):
                 return False
         return True
 
+    def _subscribe_states(self) -> None:
+        """Lockstep: every state, in order. Real time: the newest state only."""
+        self.state_sub = self.create_subscription(
+            JointState, ros_io.STATE_TOPIC, self.on_state,
+            ros_io.LATEST_QOS if self.realtime else ros_io.LOOP_QOS)
+
     def try_ready(self) -> None:
-        """Listen to states once the reference is here (and the recorders, if any, are
-        matched), so that the first state is answered and every answer recorded."""
+        """Answer states once the reference is here (and the recorders, if any, are matched),
+        so that the first state is answered and every answer recorded.
+
+        In real time the state subscription exists from configure on (its discovery runs
+        while the reference comes; earlier states are left unanswered); in simulated time it
+        is created now, since the lockstep plant starts when it sees it."""
         if not self.reference.ready or not self._recorders_matched():
             return
         self._ready_timer.cancel()
-        self.state_sub = self.create_subscription(JointState, ros_io.STATE_TOPIC, self.on_state,
-                                                  ros_io.LOOP_QOS)
+        if self.state_sub is None:
+            self._subscribe_states()
+        self.listening = True
         if self.p["trigger"] == "timer":
             self._entities.append(self.create_timer(self.dt, self.on_timer))
-        self.get_logger().info("reference received: listening to states")
+        self.get_logger().info("listening to states")
 
     # ------------------------------------------------------------ the step
     def on_state(self, msg: JointState) -> None:
+        if not self.listening:
+            return
         if self.p["trigger"] == "timer":
             self.latest_state = msg
             return
@@ -337,6 +358,7 @@ class ControllerNode(LifecycleNode):
             return
         try:
             ref = self.reference.sample(stamp)
+            ahead = self.reference.sample(stamp + self.lead_ns) if self.lead_ns else ref
         except InputError as exc:
             self._reject("no reference", str(exc))
             self.reference_lost = True
@@ -348,7 +370,7 @@ class ControllerNode(LifecycleNode):
             self.pending = None
             self.get_logger().info("new gains applied")
         try:
-            u = self.ctl.step(x, ref)
+            u = self.ctl.step(x, ahead)
         except Exception as exc:  # noqa: BLE001 - any failure of the law must end in the safe torque
             self._latch_fault(exc)
             self._send(stamp, self.ctl.safety.safe(x), safe=True)
@@ -398,7 +420,7 @@ class ControllerNode(LifecycleNode):
     def state_watchdog(self) -> None:
         """Real time only: no state for ``state_timeout`` → safe torque, every period
         (damping acts on the last measured velocity)."""
-        if self.state_sub is None or self.last_stamp < 0:
+        if not self.listening or self.last_stamp < 0:
             return
         if time.monotonic() - self.last_state_wall <= self.p["state_timeout"]:
             return
@@ -483,7 +505,7 @@ class ControllerNode(LifecycleNode):
             return "stale states"
         if self.reference_lost:
             return "no reference"
-        return "running" if self.state_sub is not None else "waiting for reference"
+        return "running" if self.listening else "waiting for reference"
 
     def stats(self) -> dict[str, object]:
         n = min(self.steps, len(self.compute_ns))

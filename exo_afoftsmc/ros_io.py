@@ -31,6 +31,10 @@ from exo_afoftsmc.param_spec import ParamSpec
 #: load without losing anything.
 LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+#: Real time: only the newest sample matters. A controller that fell behind answers the
+#: newest state instead of working through a queue of old ones.
+LATEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 #: Latched: late joiners get the last message (the reference trajectory).
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,

@@ -136,11 +136,16 @@ class SafetyFilter:
 
 class SafeController:
     """A law followed by its safety filter: ``u = ctl.step(x, ref)`` like any law, with the
-    filtered torque as the extra signal group ``u_out``."""
+    filtered torque as the extra signal group ``u_out``.
 
-    def __init__(self, law, safety: SafetyFilter) -> None:
+    With a ``predictor`` (:class:`exo_afoftsmc.delay.StatePredictor`) the law answers the
+    predicted state x̂(k+d) and ``ref`` must be the reference at t + :attr:`lead_time`; the
+    safety filter always acts on the measured x."""
+
+    def __init__(self, law, safety: SafetyFilter, predictor=None) -> None:
         self.law = law
         self.safety = safety
+        self.predictor = predictor
         self.name = law.name
         self.signal_groups = tuple(law.signal_groups) + ("u_out",)
         self.signals = np.zeros((len(self.signal_groups), 2))
@@ -148,17 +153,29 @@ class SafeController:
     def __getattr__(self, name: str):
         return getattr(self.law, name)
 
+    @property
+    def lead_time(self) -> float:
+        """How far ahead of the state's time the reference is to be sampled [s]."""
+        return 0.0 if self.predictor is None else self.predictor.lead_time
+
     def step(self, x: np.ndarray, ref) -> np.ndarray:
-        u = self.safety.step(x, self.law.step(x, ref))
+        if self.predictor is None:
+            u = self.safety.step(x, self.law.step(x, ref))
+        else:
+            u = self.safety.step(x, self.law.step(self.predictor.predict(x), ref))
+            self.predictor.push(u)
         n = len(self.law.signal_groups)
         self.signals[:n] = self.law.signals
         self.signals[n] = u
         return u
 
     def reset(self) -> None:
-        """Clear the law's memory (GL history) and the rate limiter's last command."""
+        """Clear the law's memory (GL history), the rate limiter's last command and the
+        predictor's queue of commands sent."""
         self.law.reset()
         self.safety.reset()
+        if self.predictor is not None:
+            self.predictor.reset()
 
     def update_config(self, law_config, safety_config: SafetyConfig | None = None) -> None:
         self.law.update_config(law_config)

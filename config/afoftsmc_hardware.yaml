@@ -1,0 +1,42 @@
+# AFOFTSMC for a real robot (ros2_control: joint_state_broadcaster + JointGroupEffortController
+# named effort_controller), and for the simulated one (config/robot_ros2_control.yaml). Same law
+# and gains as config/afoftsmc.yaml (the paper's), with what hardware needs: wall-clock time,
+# torque limits, delay compensation, manual recovery. README "On hardware".
+#   ros2 run exo_afoftsmc exo_controller --ros-args --params-file afoftsmc_hardware.yaml
+exo_controller:
+  ros__parameters:
+    use_sim_time: false            # the robot's wall clock (epoch stamps)
+    controller_type: afoftsmc
+    trigger: state                 # state: answer each state | timer: own 1 kHz timer
+    publish_internals: true
+    recorders: 0                   # recorders to wait for on every output (0: start at once)
+    # Safety (README "Safety"): limits on, as a real actuator needs them.
+    torque_limit: [120.0, 80.0]    # N·m (hip, knee): set your actuators' limits
+    torque_rate_limit: [.inf, .inf]
+    soft_lower: [-0.60, -0.08]     # range-of-motion guard [rad]
+    soft_upper: [2.00, 2.30]
+    velocity_limit: [8.0, 12.0]    # rad/s
+    safe_torque: zero              # zero | damping
+    state_timeout: 0.05            # s, real time only
+    delay_compensation: predict    # the law answers the state one period ahead (README "On hardware")
+    delay_steps: 1
+    recovery: manual               # after stale states or an e-stop: resume only on ~/enable true
+    joint_names: [hip_flexion_r, knee_flexion_r]
+    dt: 0.001
+    model:
+      discretization: euler        # euler | lagrangian (math.md §2)
+      height: 1.814                # nominal model: Winter's tables for 1.814 m, 72.6 kg
+      mass: 72.6
+    afoftsmc:
+      c1: [15.0, 10.0]
+      c2: [100.0, 100.0]
+      lambda: -1.7
+      beta_q: 3                    # beta = 3/5
+      beta_p: 5
+      epsilon: 500.0
+      m: 2.0
+      delta: 160.0
+      sigma: [0.6, 0.6]
+      alpha: 0.5
+      memory: 100                  # GL memory L: not given in the paper (README: "GL memory")
+      predict_fractional: false    # true: D^λ at k+1 in u_eq; false: eq (18) as printed

@@ -1,0 +1,36 @@
+# FTSMC for a real robot (ros2_control: joint_state_broadcaster + JointGroupEffortController
+# named effort_controller), and for the simulated one (config/robot_ros2_control.yaml). Same law
+# and gains as config/ftsmc.yaml (the paper's), with what hardware needs: wall-clock time,
+# torque limits, delay compensation, manual recovery. README "On hardware".
+#   ros2 run exo_afoftsmc exo_controller --ros-args --params-file ftsmc_hardware.yaml
+exo_controller:
+  ros__parameters:
+    use_sim_time: false            # the robot's wall clock (epoch stamps)
+    controller_type: ftsmc
+    trigger: state                 # state: answer each state | timer: own 1 kHz timer
+    publish_internals: true
+    recorders: 0                   # recorders to wait for on every output (0: start at once)
+    # Safety (README "Safety"): limits on, as a real actuator needs them.
+    torque_limit: [120.0, 80.0]    # N·m (hip, knee): set your actuators' limits
+    torque_rate_limit: [.inf, .inf]
+    soft_lower: [-0.60, -0.08]     # range-of-motion guard [rad]
+    soft_upper: [2.00, 2.30]
+    velocity_limit: [8.0, 12.0]    # rad/s
+    safe_torque: zero              # zero | damping
+    state_timeout: 0.05            # s, real time only
+    delay_compensation: predict    # the law answers the state one period ahead (README "On hardware")
+    delay_steps: 1
+    recovery: manual               # after stale states or an e-stop: resume only on ~/enable true
+    joint_names: [hip_flexion_r, knee_flexion_r]
+    dt: 0.001
+    model:
+      discretization: euler
+      height: 1.814
+      mass: 72.6
+    ftsmc:
+      c1: [15.0, 10.0]
+      c2: [0.05, 0.05]
+      alpha: 0.5
+      eps_c: [0.01, 0.01]
+      q_c: 50.0                    # not given in the paper (README)
+      literal_eq51: false          # true: eq (51) as printed (its s-dynamics diverge)
