@@ -161,6 +161,33 @@ def test_node(name: str, domain_id: int) -> Iterator[object]:
 test_node.__test__ = False  # type: ignore[attr-defined]
 
 
+@contextlib.contextmanager
+def node_in_process(factory: Callable[[], object], domain_id: int, args: Sequence[str]) -> Iterator[object]:
+    """A node class of the project built in this process, in its own context whose
+    arguments are ``args`` (e.g. ``["--ros-args", "--params-file", F]``)."""
+    import rclpy
+    import rclpy.node
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id, args=["test", *args])
+    original = rclpy.node.Node.__init__
+
+    def in_context(self, name, **kw):
+        original(self, name, context=context, **kw)
+
+    rclpy.node.Node.__init__ = in_context
+    try:
+        node = factory()
+    finally:
+        rclpy.node.Node.__init__ = original
+    try:
+        yield node
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
 def wait_for_subscriber(node, publisher, node_name: str,
                         timeout: float = STARTUP_TIMEOUT_S) -> None:
     """Waits until ``node_name`` subscribes to the publisher's topic and every subscription

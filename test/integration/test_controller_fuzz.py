@@ -15,7 +15,7 @@ from exo_afoftsmc import ros_io
 from exo_afoftsmc.config_files import config_dir
 from exo_reference.gait import GaitReference
 from exo_reference.trajectory import sample_points
-from helpers import domain_id_for
+from helpers import domain_id_for, node_in_process
 
 LIMIT = np.array([100.0, 60.0])
 NAMES = ["hip_flexion_r", "knee_flexion_r", "ankle_angle_r", "", "hip"]
@@ -25,40 +25,23 @@ floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
 
 @pytest.fixture(scope="module")
 def controller():
-    import rclpy
-    from rclpy.context import Context
-
     from exo_afoftsmc.controller_node import ControllerNode
 
-    context = Context()
-    rclpy.init(context=context, domain_id=domain_id_for("controller-fuzz"), args=[
-        "fuzz", "--ros-args", "--params-file", str(config_dir() / "afoftsmc.yaml"),
-        "-p", "torque_limit:=[100.0, 60.0]", "-p", "torque_rate_limit:=[50000.0, 50000.0]"])
-    import rclpy.node
-    original = rclpy.node.Node.__init__
+    args = ["--ros-args", "--params-file", str(config_dir() / "afoftsmc.yaml"),
+            "-p", "torque_limit:=[100.0, 60.0]", "-p", "torque_rate_limit:=[50000.0, 50000.0]"]
+    with node_in_process(ControllerNode, domain_id_for("controller-fuzz"), args) as node:
+        gait = GaitReference()
+        times, q, dq, ddq = sample_points(gait, 0.0, 20.0, 0.01)
+        node.on_reference(ros_io.make_trajectory(node.joints, times, q, dq, ddq))
+        sent: list[np.ndarray] = []
+        plain_send = node._send
 
-    def in_context(self, name, **kw):
-        original(self, name, context=context, **kw)
+        def capture(stamp, u, safe=False):
+            sent.append(np.array(u, dtype=float))
+            plain_send(stamp, u, safe)
 
-    rclpy.node.Node.__init__ = in_context
-    try:
-        node = ControllerNode()
-    finally:
-        rclpy.node.Node.__init__ = original
-    gait = GaitReference()
-    times, q, dq, ddq = sample_points(gait, 0.0, 20.0, 0.01)
-    node.on_reference(ros_io.make_trajectory(node.joints, times, q, dq, ddq))
-    sent: list[np.ndarray] = []
-    plain_send = node._send
-
-    def capture(stamp, u, safe=False):
-        sent.append(np.array(u, dtype=float))
-        plain_send(stamp, u, safe)
-
-    node._send = capture
-    yield node, sent
-    node.destroy_node()
-    rclpy.try_shutdown(context=context)
+        node._send = capture
+        yield node, sent
 
 
 @st.composite
