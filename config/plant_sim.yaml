@@ -23,11 +23,12 @@ exo_plant_sim:
     disturbance_omega: 1.0
     start_on_reference: true
     initial_offset: [0.0, 0.0]
-    time_mode: lockstep            # lockstep (simulated time) | realtime
+    time_mode: lockstep            # lockstep (simulated time) | realtime | ros2_control (see robot_ros2_control.yaml)
     min_subscribers: 1             # start once /joint_states has this many subscribers
     clock_subscribers: 0           # ... and /clock this many
     autostart: true
     resend_period: 1.0
-    command_timeout: 10.0
+    lockstep_timeout: 10.0         # lockstep: fail the run (exit 1) after this long without a command [s]
+    command_timeout: 0.02          # realtime: safe_torque while the held command is older than this [s]
     safe_torque: zero              # zero | damping
     safe_damping: [2.0, 1.0]

@@ -8,11 +8,16 @@ from typing import Any, Iterable, Mapping
 
 from exo_afoftsmc.errors import ParameterError
 
+#: :attr:`ParamSpec.length` of a list as long as its default (the usual case).
+DEFAULT_LENGTH = -1
+
 
 @dataclass(frozen=True)
 class ParamSpec:
     """A parameter: its default fixes its type (float, int, bool, str or a list of floats or
-    strings); ``low``/``high`` bound numbers (inclusive), ``choices`` strings."""
+    strings); ``low``/``high`` bound numbers (inclusive), ``choices`` strings. ``length`` is a
+    list's number of entries: :data:`DEFAULT_LENGTH` (the default's; any if the default is
+    empty), a fixed number, or None for any length."""
 
     name: str
     default: Any
@@ -20,12 +25,20 @@ class ParamSpec:
     low: float | None = None
     high: float | None = None
     choices: tuple[str, ...] | None = None
+    length: int | None = DEFAULT_LENGTH
 
     @property
     def kind(self) -> type:
         if isinstance(self.default, list):
             return list
         return type(self.default)
+
+    @property
+    def list_length(self) -> int | None:
+        """The number of entries a list value must have (None = any)."""
+        if self.length == DEFAULT_LENGTH:
+            return len(self.default) if self.default else None
+        return self.length
 
     def check(self, value: Any) -> Any:
         """Coerce ``value`` to this parameter's type and bounds, or raise ParameterError."""
@@ -41,8 +54,10 @@ class ParamSpec:
                 raise ParameterError(self.name, "one of " + " | ".join(self.choices), value)
             return value
         if kind is list:
-            if not isinstance(value, (list, tuple)) or (self.default and len(value) != len(self.default)):
-                raise ParameterError(self.name, f"a list of {len(self.default)} values", value)
+            n = self.list_length
+            if not isinstance(value, (list, tuple)) or (n is not None and len(value) != n):
+                raise ParameterError(self.name, "a list" + (f" of {n} values" if n is not None else ""),
+                                     value)
             if self.default and isinstance(self.default[0], str):
                 if not all(isinstance(x, str) and x for x in value):
                     raise ParameterError(self.name, "a list of non-empty strings", value)

@@ -67,21 +67,42 @@ PLANT_PARAMS = LEG_PARAMS + [
 ]
 
 
+#: Plant node time modes (parameter ``time_mode``).
+TIME_MODES = ("lockstep", "realtime", "ros2_control")
+
 #: The exo_plant_sim node's full table: the core parameters plus the node-only ones.
 PLANT_NODE_PARAMS = PLANT_PARAMS + [
-    ParamSpec("time_mode", "lockstep", "lockstep (simulated time) | realtime (1 kHz wall timer)",
-              choices=("lockstep", "realtime")),
+    ParamSpec("time_mode", "lockstep",
+              "lockstep (simulated time) | realtime (1 kHz wall timer) | ros2_control (a "
+              "ros2_control robot: controller_manager + joint_state_broadcaster + "
+              "JointGroupEffortController on the wall clock)", choices=TIME_MODES),
     ParamSpec("min_subscribers", 1, "start once /joint_states has this many subscribers", 0, 1000),
-    ParamSpec("clock_subscribers", 0, "... and /clock this many (recorder and sim-time nodes)", 0, 1000),
+    ParamSpec("clock_subscribers", 0,
+              "... and /clock this many (recorder and sim-time nodes); ros2_control: ignored",
+              0, 1000),
     ParamSpec("autostart", True, "start when matched; false: wait for the ~/start service"),
     ParamSpec("resend_period", 1.0, "lockstep: re-send the state if no command after this [s wall]",
               0.01, 3600.0),
-    ParamSpec("command_timeout", 10.0,
-              "lockstep: fail the run after this long without a command [s wall]; "
-              "realtime: apply safe_torque when the command is older than this [s]", 0.0005, 3600.0),
+    ParamSpec("lockstep_timeout", 10.0,
+              "lockstep: fail the run (exit 1) after this long without a command [s wall]",
+              0.001, 3600.0),
+    ParamSpec("command_timeout", 0.02,
+              "realtime: apply safe_torque while the held command is older than this [s]",
+              0.0005, 3600.0),
     ParamSpec("safe_torque", "zero", "torque when commands are stale or unusable: zero | damping",
               choices=("zero", "damping")),
     ParamSpec("safe_damping", [2.0, 1.0], "damping gains for safe_torque = damping [N·m·s/rad]"),
+    ParamSpec("ros2_control.joints", list(JOINT_NAMES),
+              "ros2_control: every joint /joint_states reports, in this order (the robot's joints "
+              "in URDF order, any number); must hold joint_names, the others report 0",
+              length=None),
+    ParamSpec("ros2_control.command_joints", list(JOINT_NAMES),
+              "ros2_control: the JointGroupEffortController's joints, the order of the values on "
+              "/effort_controller/commands; exactly the joints of joint_names, in any order"),
+    ParamSpec("ros2_control.command_timeout", 0.0,
+              "ros2_control: robot-side watchdog, apply safe_torque while the newest accepted "
+              "command is older than this [s]; 0 = off, as in ros2_control (ros2_controllers#95)",
+              0.0, 3600.0),
 ]
 
 

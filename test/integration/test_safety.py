@@ -197,7 +197,10 @@ def test_estop_and_enable_force_the_safe_torque_within_two_steps(controller_sess
     # the bag holds every command up to and after the fault, and the e-stop itself
     bag = read_bag(tmp / "bag")
     recorded = [(ros_io.stamp_to_ns(m.header.stamp), list(m.effort)) for _, m in bag["/exo_controller/effort_command"]]
-    assert recorded == [(c[0], c[2]) for c in d.commands]
+    n = len(d.commands)
+    assert recorded[:n] == [(c[0], c[2]) for c in d.commands]
+    # then the final zero torque of the stop, answering the last state again
+    assert recorded[n:] == [(d.commands[-1][0], [0.0, 0.0])] * 3
     assert [m.data for _, m in bag["/exo/estop"]] == [True, False]
     assert all(np.all(np.isfinite(u)) and np.all(np.abs(u) <= LIMIT) for _, u in recorded)
 
@@ -209,14 +212,14 @@ def test_lockstep_plant_stops_with_a_clear_error_when_the_controller_dies(tmp_pa
          running(node_cmd("exo_afoftsmc.controller_node", "--params-file", cfg("csmc.yaml")),
                  env, tmp_path / "ctl.log") as ctl, \
          running(node_cmd("exo_plant_sim.node", "--params-file", cfg("plant_sim.yaml"),
-                          "-p", "duration:=30.0", "-p", "command_timeout:=2.0",
+                          "-p", "duration:=30.0", "-p", "lockstep_timeout:=2.0",
                           "-p", "resend_period:=0.5"), env, tmp_path / "plant.log") as plant:
         wait_for_line(plant, r"progress: 1\.000 s", timeout=120)
         ctl.kill()
         assert plant.wait(timeout=60) == 1
         stop(ref)
     log = read_log(tmp_path / "plant.log")
-    assert re.search(r"no effort command for step \d+ within command_timeout = 2.0 s", log)
+    assert re.search(r"no effort command for step \d+ within lockstep_timeout = 2.0 s", log)
     assert "re-sending state" in log
 
 
@@ -355,3 +358,45 @@ def test_plant_never_applies_a_bad_command(tmp_path, ros_domain):
     assert np.all(np.isfinite(efforts))
     log = read_log(tmp_path / "plant.log")
     assert log.count("rejected bad command") == 1 and "'bad command': 4" in log
+
+
+def test_realtime_plant_takes_a_command_stamped_like_the_held_one(tmp_path, ros_domain):
+    """A re-sent or final safe command answering the same state as the held one replaces it;
+    only a strictly older stamp is refused."""
+    env = ros_env(ros_domain)
+    with test_node("resender", ros_domain) as node, \
+         running(node_cmd("exo_plant_sim.node", "--params-file", cfg("plant_sim.yaml"),
+                          "-p", "time_mode:=realtime", "-p", "duration:=20.0",
+                          "-p", "start_on_reference:=false", "-p", "initial_position:=[0.3, 0.4]",
+                          "-p", "command_timeout:=30.0"), env, tmp_path / "plant.log") as plant:
+        states: list[JointState] = []
+        node.create_subscription(JointState, ros_io.STATE_TOPIC, states.append, ros_io.LOOP_QOS)
+        cmd = node.create_publisher(JointState, ros_io.COMMAND_TOPIC, ros_io.LOOP_QOS)
+        ex = SingleThreadedExecutor(context=node.context)
+        ex.add_node(node)
+
+        def spin_until(cond, timeout=30.0):
+            end = time.monotonic() + timeout
+            while not cond() and time.monotonic() < end:
+                ex.spin_once(timeout_sec=0.01)
+            return cond()
+
+        def send(stamp, effort):
+            msg = JointState(name=JOINTS, effort=effort)
+            msg.header.stamp = stamp
+            n = len(states)
+            cmd.publish(msg)
+            spin_until(lambda: len(states) > n + 50, 10.0)
+            return [list(m.effort) for m in states[n + 50:]]
+
+        assert spin_until(lambda: len(states) > 10 and cmd.get_subscription_count() >= 1, 60)
+        stamp = states[-1].header.stamp
+        assert all(e == [10.0, -5.0] for e in send(stamp, [10.0, -5.0]))
+        assert all(e == [0.0, 0.0] for e in send(stamp, [0.0, 0.0]))        # same stamp: taken
+        older = ros_io.ns_to_stamp(ros_io.stamp_to_ns(stamp) - T_NS)
+        assert all(e == [0.0, 0.0] for e in send(older, [7.0, 7.0]))        # older: refused
+        ex.remove_node(node)
+        ex.shutdown()
+        stop(plant)
+    log = read_log(tmp_path / "plant.log")
+    assert log.count("rejected stale stamp") == 1

@@ -25,8 +25,12 @@ FILES = {
     "afoftsmc.yaml": ("exo_controller", CONTROLLER_NODE_PARAMS),
     "csmc.yaml": ("exo_controller", CONTROLLER_NODE_PARAMS),
     "ftsmc.yaml": ("exo_controller", CONTROLLER_NODE_PARAMS),
+    "afoftsmc_hardware.yaml": ("exo_controller", CONTROLLER_NODE_PARAMS),
+    "csmc_hardware.yaml": ("exo_controller", CONTROLLER_NODE_PARAMS),
+    "ftsmc_hardware.yaml": ("exo_controller", CONTROLLER_NODE_PARAMS),
     "plant_sim.yaml": ("exo_plant_sim", PLANT_NODE_PARAMS),
     "reference.yaml": ("exo_reference", REFERENCE_NODE_PARAMS),
+    "robot_ros2_control.yaml": ("exo_plant_sim", PLANT_NODE_PARAMS),
     "cases/nominal.yaml": ("exo_plant_sim", PLANT_NODE_PARAMS),
     "cases/mismatch.yaml": ("exo_plant_sim", PLANT_NODE_PARAMS),
     "cases/mismatch_offset.yaml": ("exo_plant_sim", PLANT_NODE_PARAMS),
@@ -152,6 +156,32 @@ def test_spec_check_lists():
             names.check(bad)
 
 
+def test_spec_list_length_fixed_any_or_the_defaults():
+    robot = ParamSpec("ros2_control.joints", ["a", "b"], "", length=None)
+    assert robot.list_length is None
+    assert robot.check(["x", "y", "z", "w"]) == ["x", "y", "z", "w"]
+    assert robot.check(["x"]) == ["x"]
+    with pytest.raises(ParameterError, match="non-empty strings"):
+        robot.check(["x", ""])
+    with pytest.raises(ParameterError, match="a list") as info:
+        robot.check("x")
+    assert info.value.name == "ros2_control.joints" and "values" not in info.value.rule
+    three = ParamSpec("gains", [1.0, 2.0], "", length=3)
+    assert three.check([1, 2, 3]) == [1.0, 2.0, 3.0]
+    with pytest.raises(ParameterError, match="a list of 3 values"):
+        three.check([1.0, 2.0])
+    assert ParamSpec("c1", [15.0, 10.0], "").list_length == 2
+    assert ParamSpec("free", [], "").list_length is None
+
+
+def test_spec_descriptor_of_a_variable_length_string_list_is_a_string_array():
+    pytest.importorskip("rclpy")
+    from rcl_interfaces.msg import ParameterType
+    from exo_afoftsmc.ros_io import _descriptor
+    spec = ParamSpec("ros2_control.joints", ["a", "b"], "joints", length=None)
+    assert _descriptor(spec, True).type == ParameterType.PARAMETER_STRING_ARRAY
+
+
 SPECS = [ParamSpec("a", 1.0, "", 0.0, 5.0), ParamSpec("b.c", "x", "", choices=("x", "y")),
          ParamSpec("b.d", [1.0, 2.0], "")]
 
@@ -193,8 +223,9 @@ def test_node_tables_extend_the_core_tables():
     assert REFERENCE_NODE_PARAMS[:len(GAIT_PARAMS)] == GAIT_PARAMS
     assert {"trigger", "publish_internals"} <= \
         {s.name for s in CONTROLLER_NODE_PARAMS} - {s.name for s in CONTROLLER_PARAMS}
-    assert {"time_mode", "min_subscribers", "autostart", "resend_period", "command_timeout",
-            "safe_torque", "safe_damping"} <= \
+    assert {"time_mode", "min_subscribers", "autostart", "resend_period", "lockstep_timeout",
+            "command_timeout", "safe_torque", "safe_damping", "ros2_control.joints",
+            "ros2_control.command_joints", "ros2_control.command_timeout"} <= \
         {s.name for s in PLANT_NODE_PARAMS} - {s.name for s in PLANT_PARAMS}
     assert {"duration", "window", "point_spacing", "sample_rate"} <= \
         {s.name for s in REFERENCE_NODE_PARAMS} - {s.name for s in GAIT_PARAMS}
@@ -286,6 +317,17 @@ def test_csmc_and_ftsmc_yaml_hold_the_papers_baseline_values():
     assert f["ftsmc.eps_c"] == [0.01, 0.01]
     assert f["ftsmc.literal_eq51"] is False
     assert c["csmc.q_c"] == f["ftsmc.q_c"]
+
+
+def test_robot_yaml_is_a_ros2_control_robot():
+    p = node_parameters(CONFIG / "robot_ros2_control.yaml", "exo_plant_sim")
+    assert p["use_sim_time"] is False and p["time_mode"] == "ros2_control"
+    assert p["min_subscribers"] == 0 and p["ros2_control.command_timeout"] == 0.0
+    robot = p["ros2_control.joints"]
+    assert set(p["joint_names"]) < set(robot) and len(robot) == 6
+    ours = [robot.index(j) for j in p["joint_names"]]
+    assert ours != sorted(ours)            # the URDF order differs from ours
+    assert sorted(p["ros2_control.command_joints"]) == sorted(p["joint_names"])
 
 
 def test_plant_yaml_is_the_papers_scenario():
