@@ -376,6 +376,8 @@ class ControllerNode(LifecycleNode):
             self._send(stamp, self.ctl.safety.safe(x), safe=True)
             return
         self._send(stamp, u)
+        if self.steps == 0:
+            self.get_logger().info(f"first command, answering the state stamped {stamp} ns")
         if self.p["publish_internals"]:
             vals = self._signal_values
             n = len(self.joints)
