@@ -20,14 +20,16 @@ STAMP := $(VENV)/.exo_afoftsmc-installed
 STAMP_DEPS := setup.py setup.cfg package.xml resource/exo_afoftsmc $(wildcard config/*.yaml)
 
 # Environment for every target and everything it runs. The venv is an ament prefix (it holds
-# share/ament_index/... and lib/exo_afoftsmc/ after the install). ROS_DOMAIN_ID is left alone on
-# purpose: each test run picks its own.
+# share/ament_index/... and lib/exo_afoftsmc/ after the install). ROS_DOMAIN_ID and the ROS
+# discovery settings (ROS_AUTOMATIC_DISCOVERY_RANGE, ROS_STATIC_PEERS) are left alone on purpose:
+# the tests isolate themselves (test/conftest.py, test/integration/helpers.py: a domain of their
+# own, discovery on localhost), `make demo` runs exo_experiment --isolated, bench/ sets its own,
+# and anything else uses the user's settings (docs/deployment.md).
 ifeq ($(filter $(VENV),$(subst :, ,$(AMENT_PREFIX_PATH))),)
 export AMENT_PREFIX_PATH := $(VENV)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
 else
 export AMENT_PREFIX_PATH
 endif
-export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export PYTHONUNBUFFERED := 1
 
 # Prints the path of the first interpreter that is Python 3.11: $(PYTHON) if given, then

@@ -152,6 +152,7 @@ class ControllerNode(LifecycleNode):
         self.latest_state: JointState | None = None
         self.state_sub = None
         self.listening = False
+        self._early_state: JointState | None = None
         self._entities: list[object] = []
         self.create_service(SetBool, "~/enable", self.on_enable)
         self.add_on_set_parameters_callback(self.on_set_parameters)
@@ -300,10 +301,14 @@ class ControllerNode(LifecycleNode):
         """Answer states once the reference is here (and the recorders, if any, are matched),
         so that the first state is answered and every answer recorded.
 
-        In real time the state subscription exists from configure on (its discovery runs
-        while the reference comes; earlier states are left unanswered); in simulated time it
-        is created now, since the lockstep plant starts when it sees it."""
+        In real time nothing else is waited for, and the state subscription exists from
+        configure on (its discovery runs while the reference comes; of the states before, the
+        newest is answered now). In simulated time the lockstep plant starts when it sees the state
+        subscription and waits for the answer on ``~/effort_command``, so the subscription is
+        created only once that answer can be delivered (its reader is matched)."""
         if not self.reference.ready or not self._recorders_matched():
+            return
+        if not self.realtime and self.pub_cmd.get_subscription_count() < 1:
             return
         self._ready_timer.cancel()
         if self.state_sub is None:
@@ -312,10 +317,14 @@ class ControllerNode(LifecycleNode):
         if self.p["trigger"] == "timer":
             self._entities.append(self.create_timer(self.dt, self.on_timer))
         self.get_logger().info("listening to states")
+        early, self._early_state = self._early_state, None
+        if early is not None:
+            self.on_state(early)
 
     # ------------------------------------------------------------ the step
     def on_state(self, msg: JointState) -> None:
         if not self.listening:
+            self._early_state = msg          # answered as soon as the reference is here
             return
         if self.p["trigger"] == "timer":
             self.latest_state = msg

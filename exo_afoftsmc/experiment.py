@@ -6,6 +6,10 @@ everything cleanly and analyses the bags.
                    [--duration S] [--output DIR] [--gait FILE] [--time-mode lockstep|realtime]
                    [-p node:name=value ...] [--no-record] [--isolated | --domain-id N]
 
+The nodes get this process's environment: its ROS_DOMAIN_ID (or ``--domain-id N``) and its
+ROS discovery settings, so nodes on other hosts can join the run. ``--isolated`` instead runs
+in a private ROS_DOMAIN_ID with discovery limited to this host.
+
 Under DIR: one rosbag2 bag per controller run (``<controller>_<case>/``, each with its
 metadata.yaml and a ``run.yaml`` that says how it was made), ``logs/``, ``report.md``,
 ``metrics.csv`` and the figures.
@@ -209,11 +213,25 @@ def write_run_info(spec: RunSpec) -> None:
     (spec.bag / "run.yaml").write_text(yaml.safe_dump(info, sort_keys=False))
 
 
-def ros_environment(domain_id: int | None, run_id: str) -> dict[str, str]:
-    """The nodes' environment; ``EXO_RUN_ID`` marks every process of this experiment."""
+# Variables that would let an --isolated run's nodes reach other hosts.
+_OFF_HOST_DISCOVERY = ("ROS_STATIC_PEERS", "ROS_DISCOVERY_SERVER")
+
+
+def ros_environment(domain_id: int | None, run_id: str, isolated: bool = False) -> dict[str, str]:
+    """The nodes' environment; ``EXO_RUN_ID`` marks every process of this experiment.
+
+    Without ``isolated`` the user's ROS discovery settings (``ROS_AUTOMATIC_DISCOVERY_RANGE``,
+    ``ROS_STATIC_PEERS``, ...) are passed on as they are, so a run can span hosts (see
+    docs/deployment.md). With ``isolated`` (``--isolated``, which also picks a private
+    ``ROS_DOMAIN_ID``) discovery is limited to this host: ``ROS_AUTOMATIC_DISCOVERY_RANGE=
+    LOCALHOST``, and no static peers or discovery server.
+    """
     env = dict(os.environ)
     env["EXO_RUN_ID"] = run_id
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if isolated:
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        for name in _OFF_HOST_DISCOVERY:
+            env.pop(name, None)
     env["PYTHONUNBUFFERED"] = "1"
     env["RCUTILS_COLORIZED_OUTPUT"] = "0"
     if domain_id is not None:
@@ -245,7 +263,9 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     dom = ap.add_mutually_exclusive_group()
     dom.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the run's nodes")
     dom.add_argument("--isolated", action="store_true",
-                     help="use a private ROS_DOMAIN_ID derived from the process id")
+                     help="use a private ROS_DOMAIN_ID derived from the process id and keep "
+                          "discovery on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST); "
+                          "without it the environment's ROS discovery settings apply")
     args = ap.parse_args(list(argv))
     if args.duration is not None and not args.duration > 0:
         ap.error("--duration must be > 0")
@@ -282,7 +302,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     case = Path(args.case).stem if Path(args.case).suffix else args.case
     domain = args.domain_id if args.domain_id is not None else (
         1 + os.getpid() % 100 if args.isolated else None)
-    env = ros_environment(domain, str(out.resolve()))
+    env = ros_environment(domain, str(out.resolve()), isolated=args.isolated)
     out.mkdir(parents=True, exist_ok=True)
     specs = [RunSpec(c, case, out, args.duration, args.gait, args.time_mode, not args.no_record,
                      args.overrides) for c in controllers]

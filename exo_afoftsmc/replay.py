@@ -21,6 +21,12 @@ domain), publishes the recorded reference, then feeds it every recorded state in
 (one state, wait for the command with that stamp) and compares the commands with the
 recorded ``/exo_controller/effort_command`` by stamp and joint name. Exit 0 when every
 |Δu| ≤ ``--tolerance``, 1 otherwise; 2 on bad input (as in playback).
+
+The check is self-contained: its controller and its own node run in a private ROS domain
+(``--domain-id`` or one from the process id) with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
+whatever the environment says, so it neither reaches nor hears nodes on other hosts that
+happen to use the same domain. Playback, in contrast, keeps the environment's ROS discovery
+settings (it may feed nodes on another host).
 """
 from __future__ import annotations
 
@@ -623,6 +629,10 @@ def controller_setup(args: argparse.Namespace, bag: Path) -> ControllerSetup:
     return ControllerSetup(str(name), Path(params_file), params)
 
 
+# The controller check never leaves this host (module docstring).
+CHECK_DISCOVERY_RANGE = "LOCALHOST"
+
+
 def default_domain_id() -> int:
     """A private ROS_DOMAIN_ID for the check, from the process id."""
     return 1 + os.getpid() % 100
@@ -633,8 +643,8 @@ class ControllerProcess:
 
     def __init__(self, setup: ControllerSetup, domain_id: int) -> None:
         env = dict(os.environ)
-        env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        env.update(ROS_DOMAIN_ID=str(domain_id), PYTHONUNBUFFERED="1",
+        env.update(ROS_AUTOMATIC_DISCOVERY_RANGE=CHECK_DISCOVERY_RANGE,
+                   ROS_DOMAIN_ID=str(domain_id), PYTHONUNBUFFERED="1",
                    RCUTILS_COLORIZED_OUTPUT="0")
         self.log = tempfile.NamedTemporaryFile(prefix="exo_replay_controller_", suffix=".log",
                                                delete=False)
@@ -847,7 +857,7 @@ def run_check(args: argparse.Namespace) -> int:
         raise InputError(str(setup.params_file), "no such parameter file")
     recording = load_recording(bag)
     domain = args.domain_id if args.domain_id is not None else default_domain_id()
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = CHECK_DISCOVERY_RANGE  # this host only
     tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
     controller = ControllerProcess(setup, domain)
     try:

@@ -243,6 +243,21 @@ def run_experiment(out: str | Path, controller: str, case: str, domain: int,
     return subprocess.run(cmd, env=ros_env(domain), capture_output=True, text=True, timeout=600)
 
 
+#: the controller's final zero torque on stopping is sent this many times (controller_node)
+FINAL_SENDS = 3
+
+
+def step_commands(bag, steps: int, topic: str = "/exo_controller/effort_command") -> list:
+    """The recorded commands of the ``steps`` loop steps; checks that what follows them is
+    only the controller's final zero torque on stopping, answering the last state again."""
+    msgs = bag[topic]
+    final = msgs[steps:]
+    assert len(final) == FINAL_SENDS, f"{len(final)} commands after step {steps} on {topic}"
+    assert all(list(m.effort) == [0.0] * len(m.effort) for _, m in final)
+    assert set(stamps(final).tolist()) == {int(stamps(msgs[steps - 1:steps])[0])}
+    return msgs[:steps]
+
+
 def stamps(msgs) -> np.ndarray:
     """Header stamps [ns] of ``(BagMessage, msg)`` pairs from :func:`read_bag`."""
     return np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in msgs])

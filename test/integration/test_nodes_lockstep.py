@@ -13,8 +13,8 @@ import pytest
 
 from exo_afoftsmc.config_files import config_dir
 from exo_afoftsmc.scenario import load_scenario
-from helpers import (by_name, domain_id_for, read_bag, read_log, ros_env, run_experiment, running,
-                     stamps, stop)
+from helpers import (FINAL_SENDS, by_name, domain_id_for, read_bag, read_log, ros_env,
+                     run_experiment, running, stamps, step_commands, stop)
 
 CASE = "mismatch_offset"
 T_NS = 1_000_000
@@ -33,17 +33,14 @@ def ros_run(request, tmp_path_factory):
 def test_one_state_and_one_command_per_step_with_consecutive_stamps(ros_run):
     _, _, bag = ros_run
     steps = 3000
-    for topic in ("/joint_states", "/exo_controller/effort_command", "/exo_controller/internals"):
-        st = stamps(bag[topic])[:steps]
+    for topic, msgs in (("/joint_states", bag["/joint_states"]),
+                        ("/exo_controller/effort_command", step_commands(bag, steps)),
+                        ("/exo_controller/internals", bag["/exo_controller/internals"])):
+        st = stamps(msgs)
         assert len(st) == steps, topic
         np.testing.assert_array_equal(st, np.arange(steps) * T_NS, err_msg=topic)
-    # after the last step: only the controller's final zero torque (answering the last state)
-    final = bag["/exo_controller/effort_command"][steps:]
-    assert len(final) == 3 and np.all(stamps(final) == (steps - 1) * T_NS)
-    assert all(list(m.effort) == [0.0, 0.0] for _, m in final)
-    assert len(stamps(bag["/joint_states"])) == len(stamps(bag["/exo_controller/internals"])) == steps
     group = [list(m.data) for _, m in bag["/effort_controller/commands"]]
-    assert len(group) == steps + 3 and group[-3:] == [[0.0, 0.0]] * 3
+    assert len(group) == steps + FINAL_SENDS and group[steps:] == [[0.0, 0.0]] * FINAL_SENDS
     assert len(bag["/clock"]) == steps
     assert list(bag["/joint_states"][0][1].name) == JOINTS
 
@@ -53,7 +50,7 @@ def test_ros_loop_reproduces_offline_loop(ros_run):
     offline = load_scenario(controller, CASE).run()
     q = by_name(bag["/joint_states"], "position", JOINTS)
     dq = by_name(bag["/joint_states"], "velocity", JOINTS)
-    u = by_name(bag["/exo_controller/effort_command"][:len(offline.u)], "effort", JOINTS)
+    u = by_name(step_commands(bag, len(offline.u)), "effort", JOINTS)
     np.testing.assert_allclose(q, offline.x[:, :2], atol=1e-9)
     np.testing.assert_allclose(dq, offline.x[:, 2:], atol=1e-7)
     np.testing.assert_allclose(u, offline.u, atol=1e-6 * max(1.0, np.abs(offline.u).max()))
@@ -68,7 +65,7 @@ def test_ros_loop_reproduces_offline_loop(ros_run):
 def test_applied_effort_in_next_state_equals_command(ros_run):
     _, _, bag = ros_run
     applied = by_name(bag["/joint_states"], "effort", JOINTS)
-    u = by_name(bag["/exo_controller/effort_command"][:len(applied)], "effort", JOINTS)
+    u = by_name(step_commands(bag, len(applied)), "effort", JOINTS)
     np.testing.assert_allclose(applied[1:], u[:-1], rtol=0, atol=0)
 
 

@@ -14,7 +14,7 @@ import pytest
 
 from exo_afoftsmc.scenario import load_scenario
 from exo_plant_sim.opensim_plant import import_opensim
-from helpers import by_name, domain_id_for, read_bag, run_experiment, stamps
+from helpers import by_name, domain_id_for, read_bag, run_experiment, stamps, step_commands
 
 import_opensim()   # a missing extra must fail here, not skip
 
@@ -48,8 +48,9 @@ def runs(tmp_path_factory):
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_lockstep_one_state_and_one_command_per_step(runs, controller):
     bag = runs(controller)
-    for topic in ("/joint_states", "/exo_controller/effort_command"):
-        st = stamps(bag[topic])
+    for topic, msgs in (("/joint_states", bag["/joint_states"]),
+                        ("/exo_controller/effort_command", step_commands(bag, STEPS))):
+        st = stamps(msgs)
         assert len(st) == STEPS, topic
         np.testing.assert_array_equal(st, np.arange(STEPS) * T_NS, err_msg=topic)
     assert len(bag["/clock"]) == STEPS
@@ -62,7 +63,7 @@ def test_ros_loop_with_opensim_plant_reproduces_offline_loop(runs, controller):
     offline = load_scenario(controller, CASE, duration=DURATION).run()
     q = by_name(bag["/joint_states"], "position", JOINTS)
     dq = by_name(bag["/joint_states"], "velocity", JOINTS)
-    u = by_name(bag["/exo_controller/effort_command"], "effort", JOINTS)
+    u = by_name(step_commands(bag, len(offline.u)), "effort", JOINTS)
     np.testing.assert_allclose(q, offline.x[:, :2], atol=1e-9)
     np.testing.assert_allclose(dq, offline.x[:, 2:], atol=1e-7)
     np.testing.assert_allclose(u, offline.u, atol=1e-6 * max(1.0, np.abs(offline.u).max()))
@@ -75,8 +76,8 @@ def test_ros_loop_with_opensim_plant_reproduces_offline_loop(runs, controller):
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_applied_effort_in_next_state_equals_command(runs, controller):
     bag = runs(controller)
-    u = by_name(bag["/exo_controller/effort_command"], "effort", JOINTS)
     applied = by_name(bag["/joint_states"], "effort", JOINTS)
+    u = by_name(step_commands(bag, len(applied)), "effort", JOINTS)
     np.testing.assert_allclose(applied[1:], u[:-1], rtol=0, atol=0)
 
 
