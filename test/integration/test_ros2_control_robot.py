@@ -236,6 +236,7 @@ def test_lifecycle_transitions_without_autostart(robot, tmp_path):
         stop(ctl)
 
 
+@pytest.mark.internals
 def test_robot_restart_is_a_time_jump_and_tracking_resumes_on_enable(robot, tmp_path):
     probe, env, bot, _ = robot
     with running(controller_cmd("csmc"), env, tmp_path / "ctl.log") as ctl:

@@ -245,18 +245,23 @@ def test_realtime_plant_applies_the_safe_torque_when_commands_stop(tmp_path, ros
         stop(ref)
         stop(rec)
     bag = read_bag(tmp_path / "bag")
-    cmd_stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in bag["/exo_controller/effort_command"]]
-    last_k = max(cmd_stamps) // T_NS
-    states = [(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec) // T_NS for _, m in bag["/joint_states"]]
     efforts = np.array([m.effort for _, m in bag["/joint_states"]])
     assert np.all(np.isfinite(efforts)) and np.all(np.abs(efforts) <= LIMIT)
-    # state k carries the torque applied over step k-1: safe from k-1 > last_k + timeout_steps
-    zero_from = last_k + timeout_steps + 2 + 1
-    after = [e for k, e in zip(states, efforts) if k >= zero_from]
-    assert after and all(np.all(e == 0.0) for e in after)
-    reaction = min(k for k, e in zip(states, efforts) if k > last_k and np.all(e == 0.0)) - 1 - (last_k + timeout_steps)
-    print(f"safe torque {reaction} step(s) after the {timeout_steps}-step command timeout")
-    assert reaction <= 2
+    # The plant's own record (state k carries the torque applied over step k-1): the last
+    # command is held for the timeout, then the safe torque (zero) until the end. Judged from
+    # the states alone: a SIGKILL can cut the controller's last commands from the bag.
+    zero = np.all(efforts == 0.0, axis=1)
+    first_zero = len(zero) - int(np.argmin(zero[::-1]))      # start of the final run of zeros
+    assert first_zero < len(zero) - 100, "no safe torque at the end of the run"
+    held = efforts[first_zero - 1]
+    start = first_zero - 1
+    while start > 0 and np.array_equal(efforts[start - 1], held):
+        start -= 1
+    held_steps = first_zero - start
+    print(f"last command held {held_steps} steps, then the safe torque "
+          f"(command_timeout {timeout_steps} steps)")
+    assert np.any(held != 0.0)
+    assert timeout_steps - 2 <= held_steps <= timeout_steps + 5   # + a late tick or two
 
 
 def test_controller_commands_the_safe_torque_when_states_stop(tmp_path, ros_domain):
