@@ -361,6 +361,7 @@ class ControllerNode(LifecycleNode):
             else:
                 self.reset_memory("joint states back")
         if self.reference.place_pending(stamp):
+            self.get_logger().info(f"trajectory starts at the state stamped {stamp} ns")
             self.reset_memory("new trajectory")
         if not (self.active and self.enabled) or self.estop or self.fault is not None:
             self._send(stamp, self.ctl.safety.safe(x), safe=True)

@@ -4,7 +4,7 @@ listening to its own topics, tracks in the robot's wall-clock time, and leaves t
 as the command the robot holds after every way of stopping.
 
 Real time on a shared 2-core machine: only loose bounds on timing; tracking is judged by the
-robot's measured states against the controller's q_d, matched by stamp."""
+robot's measured states against the reference gait, started where the controller placed it."""
 from __future__ import annotations
 
 import os
@@ -25,6 +25,9 @@ from std_srvs.srv import SetBool
 
 from exo_afoftsmc import ros_io
 from exo_afoftsmc.config_files import config_dir
+from exo_afoftsmc.scenario import load_scenario
+from exo_reference.config import gait_config
+from exo_reference.gait import GaitReference
 from helpers import read_log, ros_env, running, stop, test_node, wait_for_line
 
 JOINTS = ["hip_flexion_r", "knee_flexion_r"]
@@ -32,6 +35,8 @@ ROBOT_JOINTS = ["hip_flexion_l", "knee_flexion_l", "ankle_angle_l", "ankle_angle
                 "knee_flexion_r", "hip_flexion_r"]
 #: raises in the law's step after this many steps (the injected-exception case)
 FAULT_AFTER = 1500
+#: the gait exo_reference publishes with config/reference.yaml (an independent oracle of q_d)
+REFERENCE = GaitReference(gait_config(load_scenario("csmc_hardware", "nominal").core("reference")))
 _INJECT = (
     "import exo_afoftsmc.sliding_mode as sm\n"
     "orig = sm.Csmc.step\n"
@@ -62,21 +67,17 @@ def controller_cmd(law: str, *params: str, inject: bool = False) -> list[str]:
 
 
 class Probe:
-    """The lab's view: the robot's /joint_states, the group commands, the controller's q_d."""
+    """The lab's view: the robot's /joint_states (what it measures and applies) and the group commands."""
 
-    def __init__(self, node, internals: bool = False) -> None:
+    def __init__(self, node) -> None:
         self.node = node
         self.states: list[tuple[float, int, dict[str, tuple[float, float, float]]]] = []
         self.commands: list[tuple[float, list[float]]] = []
-        self.q_d: dict[int, np.ndarray] = {}
         node.create_subscription(JointState, ros_io.STATE_TOPIC, self._on_state,
                                  qos_profile_system_default)
         node.create_subscription(Float64MultiArray, ros_io.GROUP_COMMAND_TOPIC,
                                  lambda m: self.commands.append((time.time(), list(m.data))),
                                  qos_profile_system_default)
-        if internals:
-            node.create_subscription(JointState, ros_io.INTERNALS_TOPIC, self._on_internals,
-                                     ros_io.LOOP_QOS)
         self.ex = EventsExecutor(context=node.context)   # the cheapest: the machine is shared
         self.ex.add_node(node)
 
@@ -84,11 +85,6 @@ class Probe:
         values = {n: (p, v, e) for n, p, v, e in zip(m.name, m.position, m.velocity, m.effort)}
         self.states.append((time.time(), ros_io.stamp_to_ns(m.header.stamp), values))
         self.names = list(m.name)
-
-    def _on_internals(self, m: JointState) -> None:
-        names = list(m.name)
-        self.q_d[ros_io.stamp_to_ns(m.header.stamp)] = np.array(
-            [m.position[names.index(f"q_d/{j}")] for j in JOINTS])
 
     def spin_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -106,10 +102,13 @@ class Probe:
         """The torque the robot applied, our joints, over the last ``last`` states."""
         return np.array([[s[2][j][2] for j in JOINTS] for s in self.states[-last:]])
 
-    def tracking_errors(self, since_ns: int) -> np.ndarray:
-        rows = [np.array([s[2][j][0] for j in JOINTS]) - self.q_d[s[1]]
-                for s in self.states if s[1] >= since_ns and s[1] in self.q_d]
-        return np.array(rows)
+    def tracking_errors(self, start_ns: int, since_ns: int) -> np.ndarray:
+        """q_d − q of the robot's states from ``since_ns`` on, q_d the reference gait (as
+        exo_reference publishes it) started at ``start_ns`` (the controller's log says when)."""
+        picked = [s for s in self.states if s[1] >= since_ns]
+        t = np.array([(s[1] - start_ns) * 1e-9 for s in picked])
+        q = np.array([[s[2][j][0] for j in JOINTS] for s in picked])
+        return REFERENCE.evaluate(t)[0] - q
 
     def call(self, srv_type, name: str, request):
         client = self.node.create_client(srv_type, name)
@@ -131,7 +130,7 @@ class Probe:
 
 
 @pytest.fixture
-def robot(request, tmp_path, ros_domain):
+def robot(tmp_path, ros_domain):
     """Reference and robot running; yields (probe, env, start a controller)."""
     env = ros_env(ros_domain)
     with test_node("lab_probe", ros_domain) as node, \
@@ -140,14 +139,13 @@ def robot(request, tmp_path, ros_domain):
                  env, tmp_path / "ref.log") as ref, \
          running(node_cmd("exo_plant_sim.node", "--params-file", cfg("robot_ros2_control.yaml"),
                           "-p", "duration:=120.0"), env, tmp_path / "robot.log") as bot:
-        probe = Probe(node, internals=request.node.get_closest_marker("internals") is not None)
+        probe = Probe(node)
         probe.spin_until(lambda: len(probe.states) > 100, 60, "the robot's joint states")
         yield probe, env, bot, ref
         stop(bot)
         stop(ref)
 
 
-@pytest.mark.internals
 @pytest.mark.parametrize("law", ["csmc", "afoftsmc"])
 def test_controller_starts_at_once_and_tracks_the_robot_for_10_s(robot, tmp_path, law):
     probe, env, bot, _ = robot
@@ -158,14 +156,12 @@ def test_controller_starts_at_once_and_tracks_the_robot_for_10_s(robot, tmp_path
         probe.spin_until(lambda: probe.commands, 30, "the first command at the robot")
         print(f"{law}: first command {started:.3f} s after the reference arrived")
         assert started < 2.0
-        first_ns = probe.states[-1][1]
+        start_ns = int(wait_for_line(ctl, r"trajectory starts at the state stamped (\d+) ns").group(1))
         probe.spin_for(10.0)
         assert ctl.poll() is None, read_log(ctl)
         assert probe.names == ROBOT_JOINTS        # the robot's order, extra joints included
-        e = probe.tracking_errors(first_ns + 2_000_000_000)   # after the pull-in from hanging
-        assert len(e) > 1000, (f"only {len(e)} states matched to q_d ({len(probe.q_d)} q_d, "
-                               f"{len(probe.states)} states, e.g. {list(probe.q_d)[:3]} and "
-                               f"{[s[1] for s in probe.states[-3:]]})")
+        e = probe.tracking_errors(start_ns, start_ns + 2_000_000_000)   # after the pull-in from hanging
+        assert len(e) > 1000, f"only {len(e)} states of the robot received"
         rmse = np.sqrt(np.mean(e ** 2, axis=0))
         print(f"{law}: {len(e)} states, RMSE {rmse.round(4).tolist()} rad, "
               f"max {np.abs(e).max(axis=0).round(4).tolist()} rad")
@@ -236,7 +232,6 @@ def test_lifecycle_transitions_without_autostart(robot, tmp_path):
         stop(ctl)
 
 
-@pytest.mark.internals
 def test_robot_restart_is_a_time_jump_and_tracking_resumes_on_enable(robot, tmp_path):
     probe, env, bot, _ = robot
     with running(controller_cmd("csmc"), env, tmp_path / "ctl.log") as ctl:
@@ -255,8 +250,9 @@ def test_robot_restart_is_a_time_jump_and_tracking_resumes_on_enable(robot, tmp_
             assert probe.call(SetBool, "/exo_controller/enable", SetBool.Request(data=True)).success
             probe.spin_until(probe.tracking, 30, "tracking after ~/enable true")
             resumed_ns = probe.states[-1][1]
+            start_ns = int(wait_for_line(ctl, r"trajectory starts at the state stamped (\d+) ns").group(1))
             probe.spin_for(4.0)
-            e = probe.tracking_errors(resumed_ns + 2_000_000_000)
+            e = probe.tracking_errors(start_ns, resumed_ns + 2_000_000_000)
             assert len(e) > 500 and np.all(np.sqrt(np.mean(e ** 2, axis=0)) < 0.05)
             stop(ctl)
             stop(bot2)

@@ -66,9 +66,13 @@ class LockstepDriver:
         while time.monotonic() < end:
             self.ex.spin_once(timeout_sec=0.02)
 
-    def wait_ready(self):
+    def wait_ready(self, latched_readers: int = 2):
+        """The controller listens, and the latched inputs reach it and the recorder."""
         self.spin_until(lambda: self.pub.get_subscription_count() >= 1
-                        and self.sub.get_publisher_count() >= 1, what="the controller to listen")
+                        and self.sub.get_publisher_count() >= 1
+                        and self.estop.get_subscription_count() >= latched_readers
+                        and self.traj.get_subscription_count() >= latched_readers,
+                        what="the controller to listen and the recorder to subscribe")
         self.settle(0.5)
 
     def call(self, srv_type, name, request):
@@ -261,7 +265,8 @@ def test_realtime_plant_applies_the_safe_torque_when_commands_stop(tmp_path, ros
     print(f"last command held {held_steps} steps, then the safe torque "
           f"(command_timeout {timeout_steps} steps)")
     assert np.any(held != 0.0)
-    assert timeout_steps - 2 <= held_steps <= timeout_steps + 5   # + a late tick or two
+    # the timeout counts from the held command's stamp, which lags when the controller is late
+    assert 0.8 * timeout_steps <= held_steps <= timeout_steps + 5   # + a late tick or two
 
 
 def test_controller_commands_the_safe_torque_when_states_stop(tmp_path, ros_domain):
