@@ -265,8 +265,9 @@ def test_realtime_plant_applies_the_safe_torque_when_commands_stop(tmp_path, ros
     print(f"last command held {held_steps} steps, then the safe torque "
           f"(command_timeout {timeout_steps} steps)")
     assert np.any(held != 0.0)
-    # the timeout counts from the held command's stamp, which lags when the controller is late
-    assert 0.8 * timeout_steps <= held_steps <= timeout_steps + 5   # + a late tick or two
+    # the timeout counts from the held command's stamp, which lags the plant's step when the
+    # controller was late before it died: the hold can be shorter, never (much) longer
+    assert 1 <= held_steps <= timeout_steps + 5   # + a late tick or two
 
 
 def test_controller_commands_the_safe_torque_when_states_stop(tmp_path, ros_domain):
