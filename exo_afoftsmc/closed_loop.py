@@ -44,9 +44,12 @@ def run(gait, law: ControlLaw, plant: Plant, steps: int, sensor=None) -> RunResu
 
     ``sensor`` (optional, e.g. :class:`exo_afoftsmc.sensor.Sensor`) sits between plant and
     law: the law answers ``y = sensor.step(x)`` instead of x. ``x`` in the result is always
-    the true state. Without a sensor the loop is exactly the plain one. A law with a
-    ``lead_time`` (delay compensation) gets the reference that far ahead; ``x_d`` in the
-    result is the reference at t."""
+    the true state. Without a sensor the loop is exactly the plain one.
+
+    The law's reference is sampled at the time of the measurement it answers (t − d·T for a
+    sensor delay of d periods; the sensor repeats its first reading before that), plus the
+    law's ``lead_time`` (delay compensation), as the controller node samples it at the
+    state's stamp. ``x_d`` in the result is the reference at t."""
     dt = plant.config.dt
     t = np.arange(steps) * dt
     xs = np.empty((steps, 4))
@@ -56,10 +59,11 @@ def run(gait, law: ControlLaw, plant: Plant, steps: int, sensor=None) -> RunResu
     sigs = np.empty((steps,) + law.signals.shape)
     x = plant.x
     lead = getattr(law, "lead_time", 0.0)
+    lag = 0 if sensor is None else sensor.config.delay
     for k in range(steps):
         ref = gait.sample(t[k])
-        u = law.step(x if sensor is None else sensor.step(x),
-                     gait.sample(t[k] + lead) if lead else ref)
+        ahead = ref if not (lead or lag) else gait.sample(t[max(k - lag, 0)] + lead)
+        u = law.step(x if sensor is None else sensor.step(x), ahead)
         xs[k] = x
         xds[k] = ref.x_d
         us[k] = u

@@ -8,6 +8,7 @@ import math
 from typing import Any, Mapping
 
 from exo_afoftsmc.delay import DELAY_COMPENSATIONS, StatePredictor
+from exo_afoftsmc.disturbance_observer import DISTURBANCE_OBSERVERS, DisturbanceObserver, DobConfig
 from exo_afoftsmc.errors import ParameterError
 from exo_afoftsmc.param_spec import ParamSpec, resolve
 from exo_afoftsmc.safety import SAFE_TORQUES, SafeController, SafetyConfig, SafetyFilter
@@ -53,6 +54,13 @@ CONTROLLER_PARAMS = [
     ParamSpec("afoftsmc.memory", 100, "GL memory L in steps (not given in the paper)", 1, 1_000_000),
     ParamSpec("afoftsmc.predict_fractional", False,
               "use D^λ at k+1 (predicted e1(k+1)) in u_eq instead of the paper's D^λ(k) (eq 18)"),
+    ParamSpec("afoftsmc.epsilon_scale", 0.0,
+              "0 = the paper's fixed ε; > 0: ε(k) = epsilon_scale · RMS of s per joint over "
+              "epsilon_window (so that P = 1 − exp(−(s/ε)^2m) moves in (0, 1) during a run)",
+              0.0, 1e6),
+    ParamSpec("afoftsmc.epsilon_window", 0.05,
+              "epsilon_scale > 0: time constant of the exponential moving average of s² "
+              "whose root is the RMS of s [s]", 1e-6, 3600.0),
     ParamSpec("csmc.c", [15.0, 10.0], "surface gain c (eq 50)"),
     ParamSpec("csmc.eps_c", [0.01, 0.01], "switching gain ε_c (eq 49)"),
     ParamSpec("csmc.q_c", 50.0, "Gao reaching-law rate q_c, 0 < 1 − q_c T < 1 (not given)", 0.0, 1e6),
@@ -69,6 +77,14 @@ CONTROLLER_PARAMS = [
               choices=DELAY_COMPENSATIONS),
     ParamSpec("delay_steps", 1, "delay_compensation predict: control periods of delay to "
               "predict over (1 = a command applied from the next update)", 1, 20),
+    ParamSpec("disturbance_observer", "none", "none | dob: subtract the one-step-delayed "
+              "estimate of the torque disturbance (nominal model, low-passed at dob_bandwidth) "
+              "from the law's command, before the safety filter; with delay_compensation predict "
+              "it takes the command sent delay_steps + 1 periods ago as the one applied, and the "
+              "prediction includes the estimate (the paper's configs use none)",
+              choices=DISTURBANCE_OBSERVERS),
+    ParamSpec("dob_bandwidth", 20.0, "disturbance_observer dob: cut-off f_c of its first-order "
+              "low-pass [Hz], a = exp(−2π f_c dt); at most 1/(2 dt)", 0.001, 1e5),
 ]
 
 #: The exo_controller node's full table: the core parameters plus the node-only ones.
@@ -116,6 +132,7 @@ def law_configs(p: Mapping[str, Any]) -> LawConfigs:
             epsilon=p["afoftsmc.epsilon"], m=p["afoftsmc.m"], delta=p["afoftsmc.delta"],
             sigma=tuple(p["afoftsmc.sigma"]), alpha=p["afoftsmc.alpha"],
             memory=p["afoftsmc.memory"], predict_fractional=p["afoftsmc.predict_fractional"],
+            epsilon_scale=p["afoftsmc.epsilon_scale"], epsilon_window=p["afoftsmc.epsilon_window"],
             dt=dt),
         csmc=_named("csmc", CsmcConfig, c=tuple(p["csmc.c"]), eps_c=tuple(p["csmc.eps_c"]),
                     q_c=p["csmc.q_c"], dt=dt),
@@ -137,6 +154,13 @@ def safety_config(p: Mapping[str, Any]) -> SafetyConfig:
                         dt=p["dt"])
 
 
+def observer_config(p: Mapping[str, Any]) -> DobConfig:
+    """The disturbance observer's config: it takes the command sent ``delay_steps`` + 1
+    periods ago as applied when the delay is compensated, the previous one otherwise."""
+    delay = p["delay_steps"] if p["delay_compensation"] == "predict" else 0
+    return DobConfig(bandwidth=p["dob_bandwidth"], delay_steps=delay, dt=p["dt"])
+
+
 def build_controller(overrides: Mapping[str, Any] | None = None) -> SafeController:
     """The law followed by its safety filter, as the controller node runs it."""
     p = resolve(CONTROLLER_PARAMS, overrides)
@@ -144,7 +168,10 @@ def build_controller(overrides: Mapping[str, Any] | None = None) -> SafeControll
     law = make_law(p["controller_type"], model, law_configs(p))
     predictor = (StatePredictor(model, p["delay_steps"])
                  if p["delay_compensation"] == "predict" else None)
-    return SafeController(law, SafetyFilter(safety_config(p)), predictor)
+    dob_config = observer_config(p)        # checked even when the observer is off
+    observer = (DisturbanceObserver(model, dob_config)
+                if p["disturbance_observer"] == "dob" else None)
+    return SafeController(law, SafetyFilter(safety_config(p)), predictor, observer)
 
 
 def build_law(overrides: Mapping[str, Any] | None = None) -> ControlLaw:

@@ -42,7 +42,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from exo_afoftsmc import ros_io
 from exo_afoftsmc.controller_config import (CONTROLLER_NODE_PARAMS, CONTROLLER_PARAMS,
-                                            build_controller, law_configs, safety_config)
+                                            build_controller, law_configs, observer_config,
+                                            safety_config)
 from exo_afoftsmc.errors import ExoError, InputError, ParameterError
 from exo_afoftsmc.param_spec import resolve
 from exo_reference.trajectory import TrajectorySampler
@@ -51,7 +52,7 @@ NODE_PARAMS = CONTROLLER_NODE_PARAMS
 #: what cannot change while running (the law's structure); gains and limits can.
 _READ_ONLY = ("controller_type", "joint_names", "dt", "trigger", "publish_internals", "recorders",
               "afoftsmc.memory", "afoftsmc.lambda", "start_enabled", "autostart",
-              "delay_compensation", "delay_steps") + tuple(
+              "delay_compensation", "delay_steps", "disturbance_observer") + tuple(
     s.name for s in CONTROLLER_PARAMS if s.name.startswith("model."))
 _CORE = tuple(s.name for s in CONTROLLER_PARAMS)
 #: the final safe command: how often it is sent, and how long its acknowledgement is awaited
@@ -488,7 +489,8 @@ class ControllerNode(LifecycleNode):
         try:
             values = ros_io.parameter_changes(params, NODE_PARAMS, self.p)
             core = resolve(CONTROLLER_PARAMS, {k: values[k] for k in _CORE})
-            configs = (getattr(law_configs(core), self.ctl.name), safety_config(core))
+            configs = (getattr(law_configs(core), self.ctl.name), safety_config(core),
+                       observer_config(core))
         except ParameterError as exc:
             return ros_io.result(False, str(exc))
         self.p = values

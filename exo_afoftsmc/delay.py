@@ -43,9 +43,17 @@ class StatePredictor:
     def reset(self) -> None:
         self._sent: deque[np.ndarray] = deque([np.zeros(2)] * self.steps, maxlen=self.steps)
 
-    def predict(self, x: np.ndarray) -> np.ndarray:
+    def predict(self, x: np.ndarray, bias: np.ndarray | None = None) -> np.ndarray:
+        """x̂(k+d). ``bias`` [N·m] is added to every queued command: the torque disturbance
+        estimated by a disturbance observer (``disturbance_observer.py``), taken as constant
+        over the d periods, so that the prediction uses the same plant model as the observer
+        (x(k+1) = F(x(k), u + τ̃_d)). Without it the prediction is the nominal model's."""
+        if bias is None:
+            for u in self._sent:
+                x = self.model.predict(x, u)
+            return x
         for u in self._sent:
-            x = self.model.predict(x, u)
+            x = self.model.predict(x, u + bias)
         return x
 
     def push(self, u: np.ndarray) -> None:

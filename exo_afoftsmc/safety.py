@@ -140,14 +140,23 @@ class SafeController:
 
     With a ``predictor`` (:class:`exo_afoftsmc.delay.StatePredictor`) the law answers the
     predicted state x̂(k+d) and ``ref`` must be the reference at t + :attr:`lead_time`; the
-    safety filter always acts on the measured x."""
+    safety filter always acts on the measured x.
 
-    def __init__(self, law, safety: SafetyFilter, predictor=None) -> None:
+    With an ``observer`` (:class:`exo_afoftsmc.disturbance_observer.DisturbanceObserver`) the
+    step is: τ̃_d = observer.update(x) on the measured x; the predictor (if any) predicts with
+    the commands sent plus τ̃_d; u = safety(x, law(x̂, ref) − τ̃_d); the observer (and the
+    predictor) are told the u actually sent. Its raw and filtered estimates are the extra
+    signal groups ``d_hat`` and ``d_hat_f`` [N·m]. Without an observer the step and the signal
+    groups are exactly those of the law + filter (+ predictor)."""
+
+    def __init__(self, law, safety: SafetyFilter, predictor=None, observer=None) -> None:
         self.law = law
         self.safety = safety
         self.predictor = predictor
+        self.observer = observer
         self.name = law.name
-        self.signal_groups = tuple(law.signal_groups) + ("u_out",)
+        extra = () if observer is None else tuple(observer.signal_groups)
+        self.signal_groups = tuple(law.signal_groups) + ("u_out",) + extra
         self.signals = np.zeros((len(self.signal_groups), 2))
 
     def __getattr__(self, name: str):
@@ -159,25 +168,37 @@ class SafeController:
         return 0.0 if self.predictor is None else self.predictor.lead_time
 
     def step(self, x: np.ndarray, ref) -> np.ndarray:
-        if self.predictor is None:
-            u = self.safety.step(x, self.law.step(x, ref))
-        else:
-            u = self.safety.step(x, self.law.step(self.predictor.predict(x), ref))
-            self.predictor.push(u)
+        obs, pred = self.observer, self.predictor
+        tau = None if obs is None else obs.update(x).copy()
+        x_law = x if pred is None else pred.predict(x, bias=tau)
+        u_law = self.law.step(x_law, ref)
+        u = self.safety.step(x, u_law if tau is None else u_law - tau)
+        if obs is not None:
+            obs.push(u)
+        if pred is not None:
+            pred.push(u)
         n = len(self.law.signal_groups)
         self.signals[:n] = self.law.signals
         self.signals[n] = u
+        if obs is not None:
+            self.signals[n + 1] = obs.raw
+            self.signals[n + 2] = tau
         return u
 
     def reset(self) -> None:
-        """Clear the law's memory (GL history), the rate limiter's last command and the
-        predictor's queue of commands sent."""
+        """Clear the law's memory (GL history), the rate limiter's last command, the
+        predictor's queue of commands sent and the disturbance observer."""
         self.law.reset()
         self.safety.reset()
         if self.predictor is not None:
             self.predictor.reset()
+        if self.observer is not None:
+            self.observer.reset()
 
-    def update_config(self, law_config, safety_config: SafetyConfig | None = None) -> None:
+    def update_config(self, law_config, safety_config: SafetyConfig | None = None,
+                      observer_config=None) -> None:
         self.law.update_config(law_config)
         if safety_config is not None:
             self.safety.update_config(safety_config)
+        if observer_config is not None and self.observer is not None:
+            self.observer.update_config(observer_config)

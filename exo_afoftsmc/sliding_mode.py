@@ -7,6 +7,7 @@ holds its internals (one row per group in ``law.signal_groups``, one column per 
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, ClassVar, Protocol
 
@@ -21,6 +22,10 @@ if TYPE_CHECKING:
 
 CONTROLLER_TYPES = ("afoftsmc", "csmc", "ftsmc")
 
+#: Lower bound of the running RMS of s behind the adaptive ε (``epsilon_scale`` > 0), so that
+#: ε(k) > 0 (s = 0 exactly, e.g. a start on the reference, gives P = 0: deadbeat).
+EPSILON_FLOOR = 1e-12
+
 
 def sig(x: np.ndarray, power: float) -> np.ndarray:
     """sig^p(x) = |x|^p sgn(x)."""
@@ -30,7 +35,15 @@ def sig(x: np.ndarray, power: float) -> np.ndarray:
 @dataclass(frozen=True)
 class AfoftsmcConfig:
     """AFOFTSMC gains; defaults are the paper's section 3.4, except ``memory`` (L, not given
-    in the paper; see README "GL memory"). ``beta = beta_q / beta_p``."""
+    in the paper; see README "GL memory"). ``beta = beta_q / beta_p``.
+
+    ``epsilon_scale`` (not in the paper; 0 = off, the paper's fixed ``epsilon``): when > 0,
+    ε(k) = epsilon_scale · RMS(s) per joint, RMS(s) = sqrt(max(S(k), ε_floor²)) with S the
+    exponential moving average of s², time constant ``epsilon_window`` [s]:
+    S(k) = b S(k−1) + (1 − b) s(k)², b = exp(−T / epsilon_window), S(0) = s(0)², and
+    ε_floor = :data:`EPSILON_FLOOR`. With the paper's ε = 500 and |s| ≪ 1, P ≈ 1e−12 (the law
+    is deadbeat, P never adapts); with ε(k) ∝ RMS(s), P = 1 − exp(−(s/ε)^{2m}) moves in (0, 1)
+    (P = 1 − e^{−1} where |s| = ε(k))."""
 
     c1: tuple[float, float] = (15.0, 10.0)
     c2: tuple[float, float] = (100.0, 100.0)
@@ -44,6 +57,8 @@ class AfoftsmcConfig:
     alpha: float = 0.5
     memory: int = 100
     predict_fractional: bool = False
+    epsilon_scale: float = 0.0
+    epsilon_window: float = 0.05
     dt: float = 0.001
 
     def __post_init__(self) -> None:
@@ -57,6 +72,8 @@ class AfoftsmcConfig:
         v.in_open_interval("alpha", self.alpha, 0.0, 1.0)
         v.positive_int("memory", self.memory)
         v.positive("dt", self.dt)
+        object.__setattr__(self, "epsilon_scale", v.non_negative("epsilon_scale", self.epsilon_scale))
+        object.__setattr__(self, "epsilon_window", v.positive("epsilon_window", self.epsilon_window))
         sigma = _store_joint_vector(self, "sigma", v.per_joint)
         q = 1.0 - sigma * self.dt
         if np.any(q <= 0.0) or np.any(q >= 1.0):
@@ -162,6 +179,7 @@ class Afoftsmc(_DiscreteSmc):
     def __init__(self, config: AfoftsmcConfig, model: DiscreteModel) -> None:
         super().__init__(model, config.dt)
         self.gl = GLOperator(config.lam, config.dt, config.memory)
+        self._ms: np.ndarray | None = None          # running mean of s² (epsilon_scale)
         self.update_config(config)
 
     def update_config(self, config: AfoftsmcConfig) -> None:
@@ -172,21 +190,43 @@ class Afoftsmc(_DiscreteSmc):
         self.c1 = np.array(config.c1)
         self.c2 = np.array(config.c2)
         self.q = 1.0 - np.array(config.sigma) * config.dt
+        self._ms_keep = math.exp(-config.dt / config.epsilon_window)
 
     def reset(self) -> None:
         super().reset()
         self.gl.reset()
+        self._ms = None
+
+    @property
+    def epsilon_now(self) -> np.ndarray:
+        """ε used at the last step, per joint: the fixed ε, or epsilon_scale · RMS(s)."""
+        cfg = self.config
+        if cfg.epsilon_scale > 0.0:
+            ms = np.zeros(2) if self._ms is None else self._ms
+            return cfg.epsilon_scale * np.sqrt(np.maximum(ms, EPSILON_FLOOR ** 2))
+        return np.full(2, cfg.epsilon)
+
+    def _track_rms(self, s: np.ndarray) -> None:
+        """S(k) = b S(k−1) + (1 − b) s², S(0) = s(0)²: kept at every step (also with
+        epsilon_scale = 0, where it is unused) so that epsilon_scale can be switched on at run
+        time."""
+        if self._ms is None:
+            self._ms = s * s
+        else:
+            self._ms = self._ms_keep * self._ms + (1.0 - self._ms_keep) * (s * s)
 
     def surface(self, e1: np.ndarray, e2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """s(k) = c1 e1 + e2 + c2 D^λ[sig^β(e1)](k) (eq 15); returns (s, D^λ term). Stores e1(k)."""
         frac = self.gl.push(sig(e1, self.config.beta))
         return self.c1 * e1 + e2 + self.c2 * frac, frac
 
-    def reaching(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """P Q s − T P Φ sig^α(s) of the adaptive reaching law (eq 19); returns (it, P)."""
+    def reaching(self, s: np.ndarray, epsilon: np.ndarray | float | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """P Q s − T P Φ sig^α(s) of the adaptive reaching law (eq 19); returns (it, P).
+        ``epsilon`` (per joint) replaces the configured ε (the adaptive ε of epsilon_scale)."""
         cfg = self.config
         abs_s = np.abs(s)
-        ratio = np.minimum(abs_s / cfg.epsilon, 1e6)
+        ratio = np.minimum(abs_s / (cfg.epsilon if epsilon is None else epsilon), 1e6)
         p = -np.expm1(-ratio ** (2.0 * cfg.m))
         phi = cfg.delta * abs_s
         sig_alpha = np.sign(s) * abs_s ** cfg.alpha                    # sig^α(s)
@@ -203,7 +243,11 @@ class Afoftsmc(_DiscreteSmc):
         if self.config.predict_fractional:
             frac_eq = self.gl.peek(sig(nxt[:2], self.config.beta))
         u_eq = inv_c1b @ (self.c1 * nxt[:2] + nxt[2:] + self.c2 * frac_eq)
-        reach, p = self.reaching(s)
+        self._track_rms(s)
+        if self.config.epsilon_scale > 0.0:
+            reach, p = self.reaching(s, self.epsilon_now)
+        else:
+            reach, p = self.reaching(s)
         u_sw = -(inv_c1b @ reach)
         u = u_eq + u_sw
         self._record(e1, e2, s, frac, u_eq, u_sw, u, p)

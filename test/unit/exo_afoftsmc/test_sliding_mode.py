@@ -397,3 +397,104 @@ def test_law_and_model_must_share_dt():
     model = DiscreteModel(DiscreteModelConfig(dt=0.002))
     with pytest.raises(ParameterError, match="dt"):
         Afoftsmc(AfoftsmcConfig(), model)
+
+
+# ------------------------------------------------------------------ adaptive ε (epsilon_scale)
+
+def test_adaptive_epsilon_follows_the_running_rms_of_s(gait, model):
+    """ε(k) = scale · sqrt(max(S(k), floor²)), S(0) = s(0)², S(k) = b S(k−1) + (1 − b) s(k)²,
+    b = exp(−T/window): recomputed here from the recorded s, and P from it (eq 19)."""
+    scale, window = 1.5, 0.02
+    law = Afoftsmc(AfoftsmcConfig(epsilon_scale=scale, epsilon_window=window), model)
+    xs = offset_states(gait, 60)
+    s_rec, p_rec, eps_rec = [], [], []
+    for k, x in enumerate(xs):
+        law.step(x, gait.sample(k * T))
+        s_rec.append(law.signals[law.signal_groups.index("s")].copy())
+        p_rec.append(law.signals[law.signal_groups.index("P")].copy())
+        eps_rec.append(law.epsilon_now.copy())
+    b = math.exp(-T / window)
+    S = None
+    for s, p, eps in zip(s_rec, p_rec, eps_rec):
+        S = s * s if S is None else b * S + (1 - b) * s * s
+        expected_eps = scale * np.sqrt(np.maximum(S, 1e-24))
+        np.testing.assert_allclose(eps, expected_eps, rtol=1e-12)
+        np.testing.assert_allclose(p, 1 - np.exp(-(np.abs(s) / expected_eps) ** 4), rtol=1e-9,
+                                   atol=1e-15)
+    first = np.array(p_rec[0])                      # S(0) = s(0)²: |s|/ε = 1/scale
+    np.testing.assert_allclose(first, 1 - math.exp(-(1 / scale) ** 4), rtol=1e-9)
+
+
+def test_adaptive_epsilon_makes_p_move_on_a_run_and_the_default_keeps_it_near_zero(gait, model):
+    """Mismatch plant (+20 % masses and inertias, damping) with the paper's sin k disturbance,
+    from a 0.05 rad offset, 1 s. With the paper's ε = 500, P < 1e-6 throughout; with
+    epsilon_scale = 1, P takes values across (0, 1)."""
+    def run_p(cfg):
+        x0 = gait.sample(0.0).x_d.copy()
+        x0[:2] += 0.05
+        true = LegParams.anthropometric(1.814, 72.6).scaled(mass=1.2, inertia=1.2)
+        from dataclasses import replace
+        plant = Plant(PlantConfig(params=replace(true, damping=(1.0, 0.5))), x0)
+        result = run(gait, Afoftsmc(cfg, model), plant, 1000)
+        return result.signal("P"), result
+    p_default, _ = run_p(AfoftsmcConfig())
+    assert np.max(p_default) < 1e-6
+    p_adapt, result = run_p(AfoftsmcConfig(epsilon_scale=1.0))
+    assert np.all((p_adapt >= 0.0) & (p_adapt <= 1.0))
+    late = p_adapt[200:]
+    print("P with epsilon_scale 1: percentiles 5/50/95",
+          np.percentile(late, [5, 50, 95], axis=0).round(3).tolist())
+    assert np.all(np.percentile(late, 5, axis=0) < 0.1)
+    assert np.all(np.percentile(late, 95, axis=0) > 0.5)
+    assert np.all(np.isfinite(result.u))
+
+
+def test_zero_epsilon_scale_is_the_fixed_epsilon_whatever_the_window(gait, model):
+    xs = offset_states(gait, 30)
+    a = Afoftsmc(AfoftsmcConfig(), model)
+    b = Afoftsmc(AfoftsmcConfig(epsilon_scale=0.0, epsilon_window=3.0), model)
+    for k, x in enumerate(xs):
+        np.testing.assert_array_equal(a.step(x, gait.sample(k * T)), b.step(x, gait.sample(k * T)))
+        np.testing.assert_array_equal(a.signals, b.signals)
+    np.testing.assert_array_equal(a.epsilon_now, [500.0, 500.0])
+
+
+def test_adaptive_epsilon_reset_and_switch_at_run_time(gait, model):
+    xs = offset_states(gait, 20)
+    adaptive = AfoftsmcConfig(epsilon_scale=2.0)
+    law = Afoftsmc(adaptive, model)
+    first = [law.step(x, gait.sample(k * T)).copy() for k, x in enumerate(xs)]
+    law.reset()
+    again = [law.step(x, gait.sample(k * T)).copy() for k, x in enumerate(xs)]
+    np.testing.assert_array_equal(first, again)
+    # switched on at run time: from the next step on it is the law that had it all along
+    # (the running RMS is kept also while epsilon_scale = 0)
+    switched = Afoftsmc(AfoftsmcConfig(), model)
+    for k, x in enumerate(xs[:10]):
+        switched.step(x, gait.sample(k * T))
+    switched.update_config(adaptive)
+    law.reset()
+    for k, x in enumerate(xs[:10]):
+        law.step(x, gait.sample(k * T))
+    for k, x in enumerate(xs[10:], start=10):
+        np.testing.assert_array_equal(switched.step(x, gait.sample(k * T)),
+                                      law.step(x, gait.sample(k * T)))
+
+
+@pytest.mark.parametrize("kwargs,name,rule", [
+    ({"epsilon_scale": -1.0}, "epsilon_scale", ">= 0"),
+    ({"epsilon_scale": float("nan")}, "epsilon_scale", "finite"),
+    ({"epsilon_scale": float("inf")}, "epsilon_scale", "finite"),
+    ({"epsilon_window": 0.0}, "epsilon_window", "> 0"),
+    ({"epsilon_window": -0.1}, "epsilon_window", "> 0"),
+])
+def test_invalid_adaptive_epsilon_parameters_are_refused_by_name(kwargs, name, rule):
+    with pytest.raises(ParameterError) as info:
+        AfoftsmcConfig(**kwargs)
+    assert info.value.name == name and rule in info.value.rule
+    from exo_afoftsmc.controller_config import build_controller
+    ros = {"epsilon_scale": "afoftsmc.epsilon_scale", "epsilon_window": "afoftsmc.epsilon_window"}
+    if math.isfinite(next(iter(kwargs.values()))):
+        with pytest.raises(ParameterError) as info:
+            build_controller({ros[name]: next(iter(kwargs.values()))})
+        assert info.value.name == ros[name]
