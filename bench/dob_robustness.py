@@ -16,14 +16,8 @@ limit (none, or [120, 80] N·m in the safety filter), every law runs
 Figures over the last half of the run: late RMSE per joint [rad], RMS of the applied torque
 [N·m], chattering = mean |Δu| / T [N·m/s]; for AFOFTSMC the percentiles of P.
 
-Two timings of the reference (``--timing``):
-
-- ``loop``: ``closed_loop.run(..., sensor=...)`` as it is: the law's reference is sampled at
-  the true time t(k) (+ the lead d·T of the predictor) although the law sees x(k − d);
-- ``stamp``: the reference is sampled at the measurement's time t(k − d) (+ lead), as the
-  controller node does with the state's stamp. With the predictor the two differ by d periods:
-  ``loop`` makes the plant track the reference d periods early, a floor of d·T·RMS(q̇_d) on the
-  late RMSE (≈ 1.6 / 3.4 mrad per period of delay, hip / knee) that ``stamp`` does not have.
+The law's reference is sampled at the measurement's time t(k − d) plus the predictor's lead,
+as the controller node does with the state's stamp (``closed_loop.run``).
 
 Prints Markdown tables and, per setting, the variants whose late RMSE beats all three plain
 paper laws on both joints (with their torque cost against the best plain law).
@@ -65,38 +59,16 @@ def variants(law: str, delay: int, epsilon_scale: float) -> dict[str, dict]:
     return out
 
 
-def stamp_run(gait, ctl, plant, steps: int, delay: int) -> closed_loop.RunResult:
-    """``closed_loop.run`` with the law's reference at the measurement's time + lead."""
-    dt = plant.config.dt
-    t = np.arange(steps) * dt
-    xs, xds = np.empty((steps, 4)), np.empty((steps, 4))
-    us, applied = np.empty((steps, 2)), np.empty((steps, 2))
-    sigs = np.empty((steps,) + ctl.signals.shape)
-    sensor = Sensor(SensorConfig(delay=delay))
-    x = plant.x
-    lead = ctl.lead_time
-    for k in range(steps):
-        y = sensor.step(x)
-        u = ctl.step(y, gait.sample(t[max(k - delay, 0)] + lead))
-        xs[k], xds[k], us[k], sigs[k] = x, gait.sample(t[k]).x_d, u, ctl.signals
-        x = plant.step(u)
-        applied[k] = plant.applied
-    return closed_loop.RunResult(ctl.name, t, xs, xds, us, applied, tuple(ctl.signal_groups), sigs)
-
-
 def one(job: tuple) -> dict:
-    law, case, delay, limit, timing, variant, overrides, duration = job
-    row = dict(law=law, case=case, delay=delay, limit=limit, timing=timing, variant=variant)
+    law, case, delay, limit, variant, overrides, duration = job
+    row = dict(law=law, case=case, delay=delay, limit=limit, variant=variant)
     sc = load_scenario(law, case, duration=duration, overrides={"controller": {
         **overrides, "torque_limit": LIMITS[limit]}})
     gait, ctl, plant, steps = sc.build()
     try:
         with np.errstate(all="ignore"):
-            if timing == "loop":
-                r = closed_loop.run(gait, ctl, plant, steps,
-                                    sensor=Sensor(SensorConfig(delay=delay)) if delay else None)
-            else:
-                r = stamp_run(gait, ctl, plant, steps, delay)
+            r = closed_loop.run(gait, ctl, plant, steps,
+                                sensor=Sensor(SensorConfig(delay=delay)) if delay else None)
     except (SimulationError, OverflowError, FloatingPointError, np.linalg.LinAlgError) as exc:
         return {**row, "diverged": type(exc).__name__}
     half = steps // 2
@@ -113,15 +85,12 @@ def one(job: tuple) -> dict:
     return row
 
 
-def jobs(cases, delays, timings, duration, epsilon_scale):
+def jobs(cases, delays, duration, epsilon_scale):
     for case, delay, limit, law in itertools.product(cases, delays, LIMITS, LAWS):
-        for timing in timings:
-            if delay == 0 and timing != timings[0]:
-                continue                    # no delay, no lead: both timings are the same run
-            for name, over in variants(law, delay, epsilon_scale).items():
-                if delay == 0 and name == "predict":
-                    continue                # = plain
-                yield (law, case, delay, limit, timing, name, over, duration)
+        for name, over in variants(law, delay, epsilon_scale).items():
+            if delay == 0 and name == "predict":
+                continue                # = plain
+            yield (law, case, delay, limit, name, over, duration)
 
 
 def fmt(row: dict) -> str:
@@ -151,33 +120,30 @@ def beats(rows: list[dict]) -> list[str]:
     return out
 
 
-def report(rows: list[dict], cases, delays, timings) -> str:
+def report(rows: list[dict], cases, delays) -> str:
     lines = []
-    key = lambda r: (r["case"], r["delay"], r["limit"], r["timing"])
-    for timing in timings:
-        lines.append(f"## timing: {timing}\n")
-        for case, delay, limit in itertools.product(cases, delays, LIMITS):
-            t = timings[0] if delay == 0 else timing
-            sel = [r for r in rows if key(r) == (case, delay, limit, t)]
-            if delay == 0:                  # predict = plain at d = 0
-                sel = sel + [{**r, "variant": "predict"} for r in sel if r["variant"] == "plain"]
-            order = {n: i for i, n in enumerate(("plain", "predict", "predict+dob", "predict+dob+eps"))}
-            sel.sort(key=lambda r: (LAWS.index(r["law"]), order[r["variant"]]))
-            lines.append(f"### {case}, delay {delay}, torque limit {limit}\n")
-            lines.append("| law variant | late RMSE hip / knee [mrad] | RMS torque [N·m] | "
-                         "chattering mean|Δu|/T [N·m/s] |")
-            lines.append("|---|---|---|---|")
-            lines += [fmt(r) for r in sel]
-            eps = [r for r in sel if r["variant"] == "predict+dob+eps" and "P" in r]
-            for r in eps:
-                p = r["P"]
-                lines.append(f"\nP (predict+dob+eps), hip / knee: min {p[0][0]:.2g} / {p[0][1]:.2g}, "
-                             f"5 % {p[5][0]:.3f} / {p[5][1]:.3f}, median {p[50][0]:.3f} / "
-                             f"{p[50][1]:.3f}, 95 % {p[95][0]:.3f} / {p[95][1]:.3f}, max "
-                             f"{p[100][0]:.3f} / {p[100][1]:.3f}")
-            won = beats(sel)
-            lines.append("\nbeats all three plain laws on both joints: "
-                         + (", ".join(won) if won else "none") + "\n")
+    key = lambda r: (r["case"], r["delay"], r["limit"])
+    for case, delay, limit in itertools.product(cases, delays, LIMITS):
+        sel = [r for r in rows if key(r) == (case, delay, limit)]
+        if delay == 0:                  # predict = plain at d = 0
+            sel = sel + [{**r, "variant": "predict"} for r in sel if r["variant"] == "plain"]
+        order = {n: i for i, n in enumerate(("plain", "predict", "predict+dob", "predict+dob+eps"))}
+        sel.sort(key=lambda r: (LAWS.index(r["law"]), order[r["variant"]]))
+        lines.append(f"### {case}, delay {delay}, torque limit {limit}\n")
+        lines.append("| law variant | late RMSE hip / knee [mrad] | RMS torque [N·m] | "
+                     "chattering mean|Δu|/T [N·m/s] |")
+        lines.append("|---|---|---|---|")
+        lines += [fmt(r) for r in sel]
+        eps = [r for r in sel if r["variant"] == "predict+dob+eps" and "P" in r]
+        for r in eps:
+            p = r["P"]
+            lines.append(f"\nP (predict+dob+eps), hip / knee: min {p[0][0]:.2g} / {p[0][1]:.2g}, "
+                         f"5 % {p[5][0]:.3f} / {p[5][1]:.3f}, median {p[50][0]:.3f} / "
+                         f"{p[50][1]:.3f}, 95 % {p[95][0]:.3f} / {p[95][1]:.3f}, max "
+                         f"{p[100][0]:.3f} / {p[100][1]:.3f}")
+        won = beats(sel)
+        lines.append("\nbeats all three plain laws on both joints: "
+                     + (", ".join(won) if won else "none") + "\n")
     return "\n".join(lines)
 
 
@@ -233,7 +199,6 @@ def main(argv=None) -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--cases", nargs="+", default=["mismatch", "mismatch_offset"])
     ap.add_argument("--delays", nargs="+", type=int, default=[0, 1, 2])
-    ap.add_argument("--timing", nargs="+", default=["loop", "stamp"], choices=["loop", "stamp"])
     ap.add_argument("--epsilon-scale", type=float, default=2.0)
     ap.add_argument("--json", type=Path)
     ap.add_argument("--epsilon-sweep", nargs="*", type=float, metavar="SCALE",
@@ -251,14 +216,14 @@ def main(argv=None) -> None:
             a.json.write_text(json.dumps(rows, indent=1))
         print(epsilon_report(rows))
         return
-    todo = list(jobs(a.cases, a.delays, a.timing, a.duration, a.epsilon_scale))
+    todo = list(jobs(a.cases, a.delays, a.duration, a.epsilon_scale))
     with ProcessPoolExecutor(max_workers=a.workers) as pool:
         rows = list(pool.map(one, todo))
     if a.json:
         a.json.write_text(json.dumps(rows, indent=1))
     print(f"# {len(rows)} runs of {a.duration:g} s; figures over the last half; "
           f"epsilon_scale {a.epsilon_scale:g}\n")
-    print(report(rows, a.cases, a.delays, a.timing))
+    print(report(rows, a.cases, a.delays))
 
 
 if __name__ == "__main__":
