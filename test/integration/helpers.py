@@ -225,6 +225,17 @@ def call_service(node, srv_type, name: str, request=None, timeout: float = START
         node.destroy_client(client)
 
 
+def call_spinning(node, spin_until, srv_type, name: str, request):
+    """Calls a service from ``node`` whose executor ``spin_until(condition, timeout, what)``
+    spins (for nodes that already belong to an executor)."""
+    client = node.create_client(srv_type, name)
+    spin_until(client.service_is_ready, STARTUP_TIMEOUT_S, f"service {name}")
+    future = client.call_async(request)
+    spin_until(future.done, STARTUP_TIMEOUT_S, f"the answer of {name}")
+    node.destroy_client(client)
+    return future.result()
+
+
 def read_bag(path: str | Path) -> dict[str, list[object]]:
     """Messages of a bag per topic, as ``(BagMessage, message object)`` pairs."""
     from exo_afoftsmc.bag_io import read_messages

@@ -28,7 +28,7 @@ from exo_afoftsmc.config_files import config_dir
 from exo_afoftsmc.scenario import load_scenario
 from exo_reference.config import gait_config
 from exo_reference.gait import GaitReference
-from helpers import read_log, ros_env, running, stop, test_node, wait_for_line
+from helpers import call_spinning, read_log, ros_env, running, stop, test_node, wait_for_line
 
 JOINTS = ["hip_flexion_r", "knee_flexion_r"]
 ROBOT_JOINTS = ["hip_flexion_l", "knee_flexion_l", "ankle_angle_l", "ankle_angle_r",
@@ -111,12 +111,7 @@ class Probe:
         return REFERENCE.evaluate(t)[0] - q
 
     def call(self, srv_type, name: str, request):
-        client = self.node.create_client(srv_type, name)
-        self.spin_until(client.service_is_ready, 60, f"service {name}")
-        future = client.call_async(request)
-        self.spin_until(future.done, 60, f"the answer of {name}")
-        self.node.destroy_client(client)
-        return future.result()
+        return call_spinning(self.node, self.spin_until, srv_type, name, request)
 
     def transition(self, transition_id: int) -> bool:
         return self.call(ChangeState, "/exo_controller/change_state",

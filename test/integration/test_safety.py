@@ -20,7 +20,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from exo_afoftsmc import ros_io
 from exo_afoftsmc.config_files import config_dir
 from exo_reference.gait import GaitReference
-from helpers import (read_bag, read_log, ros_env, running, stop, test_node,
+from helpers import (call_spinning, read_bag, read_log, ros_env, running, stop, test_node,
                      wait_for_line)
 
 JOINTS = ["hip_flexion_r", "knee_flexion_r"]
@@ -75,13 +75,8 @@ class LockstepDriver:
                         what="the controller to listen and the recorder to subscribe")
         self.settle(0.5)
 
-    def call(self, srv_type, name, request):
-        client = self.node.create_client(srv_type, name)
-        self.spin_until(client.service_is_ready, 60, f"service {name}")
-        future = client.call_async(request)
-        self.spin_until(future.done, 60, f"the answer of {name}")
-        self.node.destroy_client(client)
-        return future.result()
+    def call(self, srv_type, name: str, request):
+        return call_spinning(self.node, self.spin_until, srv_type, name, request)
 
     def state(self, k, names=JOINTS, position=None, velocity=None):
         q, dq, _ = self.gait.evaluate(np.array([k * 1e-3]))

@@ -24,9 +24,9 @@ from exo_afoftsmc.safety import SafeController, SafetyFilter
 from exo_afoftsmc.scenario import load_scenario
 from exo_afoftsmc.sensor import Sensor, SensorConfig
 from exo_plant_sim.dynamics import LegParams
+from leg_oracle import leg_terms
 
 T = 0.001
-G = 9.81
 TAU_D = np.array([3.0, -2.0])
 
 
@@ -38,15 +38,7 @@ def euler_step(x, torque, p: LegParams = NOMINAL):
     """x(k+1) of the explicit-Euler nominal model (math.md §1-2), written out:
     q + T q̇, q̇ + T M⁻¹(τ − C q̇ − G)."""
     q1, q2, w1, w2 = x
-    a = p.I1 + p.m1 * p.lc1 ** 2 + p.m2 * p.l1 ** 2
-    b = p.m2 * p.l1 * p.lc2
-    d = p.I2 + p.m2 * p.lc2 ** 2
-    h = b * math.sin(q2)
-    M = np.array([[a + d + 2 * b * math.cos(q2), -(d + b * math.cos(q2))],
-                  [-(d + b * math.cos(q2)), d]])
-    Cq = h * np.array([[-w2, w2 - w1], [w1, 0.0]]) @ np.array([w1, w2])
-    Gv = G * np.array([(p.m1 * p.lc1 + p.m2 * p.l1) * math.sin(q1) + p.m2 * p.lc2 * math.sin(q1 - q2),
-                       -p.m2 * p.lc2 * math.sin(q1 - q2)])
+    M, Cq, Gv = leg_terms(p, x)
     acc = np.linalg.solve(M, np.asarray(torque) - Cq - Gv)
     return np.array([q1 + T * w1, q2 + T * w2, w1 + T * acc[0], w2 + T * acc[1]])
 

@@ -17,9 +17,9 @@ from exo_plant_sim.disturbance import DisturbanceConfig
 from exo_plant_sim.dynamics import DiscreteModel, DiscreteModelConfig, LegParams
 from exo_plant_sim.plant import Plant, PlantConfig
 from exo_reference.gait import GaitConfig, GaitReference
+from leg_oracle import G, leg_terms
 
 T = 0.001
-G = 9.81
 
 
 @pytest.fixture(scope="module")
@@ -38,21 +38,6 @@ def laws(model):
 
 def sig(x, p):
     return np.sign(x) * np.abs(x) ** p
-
-
-def leg_terms(p: LegParams, x):
-    """M, C q̇ and G of math.md §1, written out here."""
-    q1, q2, w1, w2 = x
-    a = p.I1 + p.m1 * p.lc1 ** 2 + p.m2 * p.l1 ** 2
-    b = p.m2 * p.l1 * p.lc2
-    d = p.I2 + p.m2 * p.lc2 ** 2
-    h = b * math.sin(q2)
-    M = np.array([[a + d + 2 * b * math.cos(q2), -(d + b * math.cos(q2))],
-                  [-(d + b * math.cos(q2)), d]])
-    C = h * np.array([[-w2, w2 - w1], [w1, 0.0]])
-    Gv = G * np.array([(p.m1 * p.lc1 + p.m2 * p.l1) * math.sin(q1) + p.m2 * p.lc2 * math.sin(q1 - q2),
-                       -p.m2 * p.lc2 * math.sin(q1 - q2)])
-    return M, C @ np.array([w1, w2]), Gv
 
 
 def euler_f(p: LegParams, x):
