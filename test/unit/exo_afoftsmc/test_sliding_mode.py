@@ -17,7 +17,7 @@ from exo_plant_sim.disturbance import DisturbanceConfig
 from exo_plant_sim.dynamics import DiscreteModel, DiscreteModelConfig, LegParams
 from exo_plant_sim.plant import Plant, PlantConfig
 from exo_reference.gait import GaitConfig, GaitReference
-from leg_oracle import G, leg_terms
+from leg_oracle import leg_terms
 
 T = 0.001
 
