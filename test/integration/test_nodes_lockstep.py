@@ -80,6 +80,32 @@ def test_two_runs_are_identical(tmp_path):
         np.testing.assert_array_equal(by_name(a[topic], field, JOINTS), by_name(b[topic], field, JOINTS))
 
 
+@pytest.mark.parametrize("controller,options", [
+    ("afoftsmc", {"disturbance_observer": "dob", "afoftsmc.epsilon_scale": 2.0}),
+    ("csmc", {"delay_compensation": "predict", "disturbance_observer": "dob"}),
+])
+def test_ros_loop_reproduces_offline_loop_with_prediction_and_observer(tmp_path, controller, options):
+    """The options beyond the paper run the same in the nodes as offline. Lockstep has no
+    delay, so the predictor predicts for a delay that is not there: harmless for CSMC's slow
+    reaching law, while AFOFTSMC's deadbeat one runs away without a torque limit (measured),
+    so AFOFTSMC is checked with the observer and the adaptive ε."""
+    domain = domain_id_for(f"lockstep-options-{controller}")
+    proc = run_experiment(tmp_path, controller, CASE, domain, "--duration", "0.5",
+                          *(x for k, v in options.items() for x in ("-p", f"controller:{k}={v}")))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    bag = read_bag(tmp_path / f"{controller}_{CASE}")
+    offline = load_scenario(controller, CASE, duration=0.5,
+                            overrides={"controller": options}).run()
+    plain = load_scenario(controller, CASE, duration=0.5).run()
+    assert np.abs(plain.u - offline.u).max() > 1e-3        # the options do change the loop
+    q = by_name(bag["/joint_states"], "position", JOINTS)
+    u = by_name(step_commands(bag, len(offline.u)), "effort", JOINTS)
+    np.testing.assert_allclose(q, offline.x[:, :2], atol=1e-9)
+    np.testing.assert_allclose(u, offline.u, atol=1e-6 * max(1.0, np.abs(offline.u).max()))
+    names = list(bag["/exo_controller/internals"][0][1].name)
+    assert "d_hat_f/hip_flexion_r" in names and "u_out/knee_flexion_r" in names
+
+
 def node_cmd(module, *args):
     return [sys.executable, "-m", module, "--ros-args", *args]
 
