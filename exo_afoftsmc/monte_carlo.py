@@ -1,20 +1,37 @@
 """Monte-Carlo robustness study of AFOFTSMC, CSMC and FTSMC on the offline loop (no ROS).
 
     exo_experiment --monte-carlo N --seed S [--workers W] [--output DIR] [--duration S]
-                   [--gait FILE ...] [-p PART:NAME=VALUE ...] [--no-sweep] [--no-figures]
+                   [--gait FILE ...] [-p PART:NAME=VALUE ...] [--variants NAME ...]
+                   [--no-sweep] [--no-figures]
 
-Each of the N draws is one randomised scenario (:func:`draw_parameters`); all three
-controllers run on the same draw, with the same sensor-noise sequence (common random numbers),
-so a pairwise comparison sees the same plant, gait, disturbance and noise. A draw depends only
-on (S, its index): numpy ``SeedSequence(S, spawn_key=(index,))`` for the scenario and
-``spawn_key=(index, 1)`` for the noise, so the results do not depend on the worker count or
-on the order in which workers finish.
+Each of the N draws is one randomised scenario (:func:`draw_parameters`); every controller
+of the study runs on the same draw, with the same sensor-noise sequence (common random
+numbers), so a pairwise comparison sees the same plant, gait, disturbance and noise. The
+controllers are the three paper laws, or with ``--variants`` any list of variants
+``LAW[+OPTION...]`` (e.g. ``afoftsmc csmc afoftsmc+predict``): a law with the controller
+overrides of its options, from the one table :data:`VARIANT_OPTIONS` (``+predict``: delay
+compensation over the draw's sensor delay, …). A variant's name is its ``controller`` in every
+table; the default study (no ``--variants``) is ``afoftsmc csmc ftsmc``, unchanged. A variant
+that is its law in a draw (``+predict`` without delay) is run once and its row copied.
+
+A draw depends only on (S, its index): numpy ``SeedSequence(S, spawn_key=(index,))`` for the
+scenario and ``spawn_key=(index, 1)`` for the noise, so the results do not depend on the
+worker count or on the order in which workers finish.
 
 What a draw samples (every value is an ordinary parameter of the nodes' tables, applied as an
 override on the ``nominal`` case, plus the measurement model of :mod:`exo_afoftsmc.sensor`):
 see :data:`DISTRIBUTIONS`. ``-p PART:NAME=VALUE`` (PART = controller | plant | reference |
 sensor) fixes a value for every draw, after the draw (e.g. ``-p sensor:delay=0`` removes the
-delay, ``-p plant:torque_limit=[.inf,.inf]`` the actuator limit).
+delay, ``-p sensor:delay=2`` gives every draw two periods of it, ``-p
+plant:torque_limit=[.inf,.inf]`` removes the actuator limit; the controllers' own
+``torque_limit`` is .inf in the paper configs, so that leaves no limit at all).
+
+The sensor delay is a *measurement* delay (the law at step k sees x(k − d), its command acts
+at once). :func:`closed_loop.run` samples every law's reference at the measurement's time plus
+the law's lead, t(k) − d·T + delay_steps·T, as the controller node samples it at the state's
+stamp; a delay-compensated variant with delay_steps = d is then the hardware loop with a
+d-period actuation delay, shifted by d steps (up to the start: the sensor repeats its first
+reading, the robot applies zero torque until the first command arrives).
 
 Each run ends in exactly one status: ``diverged`` (a non-finite state or torque, a joint at a
 hard stop, a position error above :data:`DIVERGENCE_ERROR`, or a loop that raised), else
@@ -28,7 +45,9 @@ CSMC and FTSMC as the reference lines.
 
 Under DIR: ``report.md``, ``draws.csv`` (every draw's parameters), ``runs.csv`` (every run),
 ``summary.csv`` (median and p95 per controller, joint and metric), ``win_rates.csv``,
-``factors.csv``, ``sweep.csv`` and the figures ``fig_mc_boxplots.png``, ``fig_sweep.png``.
+``factors.csv``, ``sweep.csv``, ``variants.csv`` (one line per controller: its accounting,
+medians and, when ``csmc`` is in the study, the ratios to CSMC's) and the figures
+``fig_mc_boxplots.png``, ``fig_sweep.png``.
 
 Exit status: 0 (diverged and saturated runs are results, not failures), 2 on bad arguments
 or parameters, 130 on Ctrl-C. Pure numpy; nothing here imports rclpy.
@@ -124,9 +143,134 @@ SWEEP: dict[str, tuple[str, tuple[float, ...], float, bool]] = {
 SWEEP_SYMBOLS = {"lambda": "λ", "c2": "c2", "L": "L", "delta": "δ", "epsilon": "ε", "sigma": "σ"}
 PER_JOINT_SWEEP = ("afoftsmc.c2", "afoftsmc.sigma")
 
+#: A value in :data:`VARIANT_OPTIONS` that stands for the draw's sensor delay (whole periods);
+#: an option holding it is off in a draw without delay (there is nothing to compensate).
+FOLLOW_DELAY = "<the draw's sensor delay>"
+#: A value that stands for the draw's plant ``torque_limit`` (the actuator's).
+FOLLOW_LIMIT = "<the draw's plant torque_limit>"
+
+#: The ``+OPTION`` vocabulary of ``--variants LAW[+OPTION...]``, the one place a variant's
+#: parameters are defined: option -> (controller overrides, the laws it applies to (() =
+#: every law), what it is). Options apply in the order given; two that set one parameter to
+#: different values are refused, as is a ``-p controller:`` value for a parameter a variant sets.
+VARIANT_OPTIONS: Mapping[str, tuple[Mapping[str, Any], tuple[str, ...], str]] = {
+    "predict": ({"delay_compensation": "predict", "delay_steps": FOLLOW_DELAY}, (),
+                "delay compensation (exo_afoftsmc/delay.py) over the study's delay: "
+                "`delay_steps` = the draw's sensor delay; off in a draw without delay"),
+    "predict1": ({"delay_compensation": "predict", "delay_steps": 1}, (),
+                 "delay compensation over 1 period whatever the sensor delay"),
+    "predict2": ({"delay_compensation": "predict", "delay_steps": 2}, (),
+                 "delay compensation over 2 periods whatever the sensor delay"),
+    "limit": ({"torque_limit": FOLLOW_LIMIT}, (),
+              "the controller's own `torque_limit` (safety filter) at the draw's actuator limit, "
+              "as the hardware configs have it: the law and its predictor know the torque the "
+              "actuator applies"),
+    "dob": ({"disturbance_observer": "dob"}, (),
+            "disturbance observer (`disturbance_observer: dob`, default `dob_bandwidth`)"),
+    "eps": ({"afoftsmc.epsilon_scale": 2.0}, ("afoftsmc",),
+            "adaptive ε (`afoftsmc.epsilon_scale` 2, as bench/dob_robustness.py, default "
+            "`afoftsmc.epsilon_window`; 0 = the paper's fixed ε)"),
+}
+
 
 class UsageError(ExoError):
     """A command-line argument of the study cannot be used."""
+
+
+# --------------------------------------------------------------------------------------------
+# Variants: LAW[+OPTION...]
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Variant:
+    """A controller of the study: a paper law and the options of :data:`VARIANT_OPTIONS`."""
+
+    name: str
+    law: str
+    options: tuple[str, ...] = ()
+
+    @property
+    def parameters(self) -> tuple[str, ...]:
+        """The controller parameters the variant's options set."""
+        return tuple(dict.fromkeys(k for o in self.options for k in VARIANT_OPTIONS[o][0]))
+
+    def overrides(self, params: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+        """The controller overrides of the variant in a draw ``params`` (its ``sensor`` delay
+        and ``plant`` torque limit resolve :data:`FOLLOW_DELAY` / :data:`FOLLOW_LIMIT`)."""
+        delay = int(params.get("sensor", {}).get("delay", 0))
+        limit = params.get("plant", {}).get("torque_limit", [math.inf, math.inf])
+        out: dict[str, Any] = {}
+        for option in self.options:
+            values = dict(VARIANT_OPTIONS[option][0])
+            if FOLLOW_DELAY in values.values() and delay == 0:
+                continue
+            for k, v in values.items():
+                if v == FOLLOW_DELAY:
+                    values[k] = delay
+                elif v == FOLLOW_LIMIT:
+                    values[k] = [float(x) for x in limit]
+            out.update(values)
+        return out
+
+
+def _variant_problem(name: str) -> str | None:
+    law, *options = name.split("+")
+    if law not in CONTROLLER_TYPES:
+        return f"{name}: no law {law!r} (one of {', '.join(CONTROLLER_TYPES)})"
+    unknown = [o for o in options if o not in VARIANT_OPTIONS]
+    if unknown:
+        return (f"{name}: unknown option{'s' if len(unknown) > 1 else ''} "
+                + ", ".join(f"+{o}" if o else "'+' with nothing after it" for o in unknown)
+                + " (known: " + ", ".join(f"+{o}" for o in VARIANT_OPTIONS) + ")")
+    if len(set(options)) < len(options):
+        return f"{name}: an option given twice"
+    for o in options:
+        laws = VARIANT_OPTIONS[o][1]
+        if laws and law not in laws:
+            return f"{name}: +{o} applies to {', '.join(laws)} only"
+    seen: dict[str, tuple[str, Any]] = {}
+    for o in options:
+        for k, v in VARIANT_OPTIONS[o][0].items():
+            if k in seen and seen[k][1] != v:
+                return f"{name}: +{seen[k][0]} and +{o} both set {k}"
+            seen[k] = (o, v)
+    return None
+
+
+def parse_variant(name: str) -> Variant:
+    """``LAW[+OPTION...]`` -> :class:`Variant`; UsageError naming what is wrong."""
+    problem = _variant_problem(name)
+    if problem:
+        raise UsageError(f"--variants: {problem}")
+    law, *options = name.split("+")
+    return Variant(name, law, tuple(options))
+
+
+def parse_variants(names: Sequence[str]) -> tuple[str, ...]:
+    """Check every name (UsageError naming every one that is not a variant, and duplicates);
+    returns them in the order given."""
+    problems = [p for p in (_variant_problem(n) for n in names) if p]
+    duplicates = sorted({n for n in names if list(names).count(n) > 1})
+    if duplicates:
+        problems.append("given twice: " + ", ".join(duplicates))
+    if problems:
+        raise UsageError(f"--variants: {len(problems)} name{'s' if len(problems) > 1 else ''} "
+                         "refused: " + "; ".join(problems))
+    if not names:
+        raise UsageError("--variants needs at least one LAW[+OPTION...]")
+    return tuple(names)
+
+
+def variants_markdown(controllers: Sequence[str]) -> str:
+    """What each controller of the study is: its law and the overrides of its options."""
+    body = []
+    for name in controllers:
+        v = parse_variant(name)
+        parts = []
+        for o in v.options:
+            parts += [f"`{k}: {val}`" for k, val in VARIANT_OPTIONS[o][0].items()]
+        body.append([name, v.law, ", ".join(parts) or "– (the paper's parameters)"])
+    return md_table(("controller", "law", "controller overrides"), body, left=3)
 
 
 # --------------------------------------------------------------------------------------------
@@ -187,7 +331,8 @@ def sensor_config(params: Mapping[str, Any]) -> SensorConfig:
 
 @dataclass(frozen=True)
 class Study:
-    """Everything a worker needs (picklable): seed, draws, duration, the fixed overrides."""
+    """Everything a worker needs (picklable): seed, draws, duration, the fixed overrides and
+    the controllers (variant names, :func:`parse_variant`)."""
 
     seed: int
     n: int
@@ -246,9 +391,10 @@ def _guard_steps(law) -> int:
 
 
 def run_one(controller: str, params: Mapping[str, Mapping[str, Any]], duration: float,
-            noise_seed=None, case: str = "nominal") -> dict[str, Any]:
+            noise_seed=None, case: str = "nominal", label: str | None = None) -> dict[str, Any]:
     """One controller on one scenario (``params`` = {"controller", "plant", "reference",
-    "sensor"} overrides on ``case``): its status, why, and its metrics per joint."""
+    "sensor"} overrides on ``case``): its status, why, and its metrics per joint. ``label``
+    names the run's ``controller`` (a variant's name; default the law's)."""
     scenario = load_scenario(controller, case, duration=duration,
                              overrides={p: dict(params.get(p, {}))
                                         for p in ("controller", "plant", "reference")})
@@ -256,7 +402,7 @@ def run_one(controller: str, params: Mapping[str, Mapping[str, Any]], duration: 
     sensor_params = params.get("sensor", {})
     cfg = sensor_config(sensor_params)
     sensor = None if cfg.is_ideal else Sensor(cfg, seed=noise_seed)
-    row: dict[str, Any] = {"controller": controller}
+    row: dict[str, Any] = {"controller": label or controller}
     t0 = time.perf_counter()
     reason = ""
     result = None
@@ -295,9 +441,19 @@ def run_draw(task: tuple[Study, int]) -> list[dict[str, Any]]:
     study, index = task
     params = study.draw(index)
     rows = []
-    for controller in study.controllers:
-        row = run_one(controller, params, study.duration,
-                      noise_seed=_seed_sequence(study.seed, index, 1))
+    done: dict[tuple[str, str], dict[str, Any]] = {}
+    for name in study.controllers:
+        variant = parse_variant(name)
+        run_params = {**params, "controller": {**params.get("controller", {}),
+                                               **variant.overrides(params)}}
+        # a variant that is its law in this draw (e.g. +predict without delay) runs once
+        key = (variant.law, repr(sorted(run_params["controller"].items())))
+        if key in done:
+            row = {**done[key], "controller": name}
+        else:
+            row = run_one(variant.law, run_params, study.duration,
+                          noise_seed=_seed_sequence(study.seed, index, 1), label=name)
+            done[key] = row
         rows.append({"draw": index, **row})
     return rows
 
@@ -621,6 +777,61 @@ def accounting_table(rows: Sequence[Mapping[str, Any]], n: int,
                      "safety-filter guard steps (median)"), body, left=1)
 
 
+#: The reference controller of the ratios in :func:`glance_rows` (when it is in the study).
+GLANCE_REFERENCE = "csmc"
+
+
+def glance_rows(rows: Sequence[Mapping[str, Any]],
+                controllers: Sequence[str] = CONTROLLERS) -> list[dict[str, Any]]:
+    """One line per controller: runs per status, the median of late RMSE, RMS torque and
+    chattering per joint, and the ratio of each median to :data:`GLANCE_REFERENCE`'s."""
+    counts = status_counts(rows, controllers)
+    medians = {(c, m, j): quantile(column(rows, c, f"{m}_{j}"), 0.5)
+               for c in controllers for m in ("rmse_late", "rms_torque", "chattering")
+               for j in JOINTS}
+    ref = GLANCE_REFERENCE if GLANCE_REFERENCE in controllers else None
+    out = []
+    for c in controllers:
+        line: dict[str, Any] = {"controller": c, **counts[c]}
+        for m in ("rmse_late", "rms_torque", "chattering"):
+            for j in JOINTS:
+                line[f"median_{m}_{j}"] = medians[(c, m, j)]
+            if ref is not None:
+                for j in JOINTS:
+                    base = medians[(ref, m, j)]
+                    line[f"{m}_{j}_vs_{ref}"] = (medians[(c, m, j)] / base
+                                                 if base and math.isfinite(base) else math.nan)
+        out.append(line)
+    return out
+
+
+def glance_table(lines: Sequence[Mapping[str, Any]]) -> str:
+    """:func:`glance_rows` as Markdown (ratios as ×, when there is a reference)."""
+    ratios = any(k.endswith(f"_vs_{GLANCE_REFERENCE}") for line in lines for k in line)
+    header = ["controller", "ok", "saturated", "diverged"]
+    labels = {"rmse_late": "late RMSE", "rms_torque": "RMS torque", "chattering": "chattering"}
+    for m in ("rmse_late", "rms_torque", "chattering"):
+        header += [f"{labels[m]} hip", "knee"]
+        if ratios:
+            header += [f"× {GLANCE_REFERENCE.upper()} hip", "knee"]
+    body = []
+    for line in lines:
+        cells = [line["controller"], *(str(line[s]) for s in STATUSES)]
+        for m in ("rmse_late", "rms_torque", "chattering"):
+            cells += [_num(line[f"median_{m}_{j}"]) for j in JOINTS]
+            if ratios:
+                cells += [_ratio(line.get(f"{m}_{j}_vs_{GLANCE_REFERENCE}", math.nan))
+                          for j in JOINTS]
+        body.append(cells)
+    return md_table(header, body, left=1)
+
+
+def _ratio(x: float) -> str:
+    if not math.isfinite(x):
+        return "∞" if x == math.inf else "–"
+    return f"{x:.2f}" if x < 10 else f"{x:.3g}"
+
+
 def summary_table(summary: Sequence[Mapping[str, Any]],
                   metrics: Sequence[str] = REPORT_METRICS) -> str:
     index = {(s["controller"], s["joint"], s["metric"]): s for s in summary}
@@ -724,12 +935,23 @@ def _sweep_cell(row, joint: str) -> str:
 def boxplot_figure(rows: Sequence[Mapping[str, Any]], path: Path,
                    controllers: Sequence[str] = CONTROLLERS) -> None:
     """Box plots (log axis) of RMSE, MTE, RMS torque and chattering per joint and controller;
-    runs with a non-finite value are left out of the box and counted under it."""
+    runs with a non-finite value are left out of the box and counted under it. More than three
+    controllers (variants): one row per metric, hip and knee side by side, names on the
+    bottom row."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(len(JOINTS), len(REPORT_METRICS), figsize=(13, 5.2), squeeze=False)
+    many = len(controllers) > 3
+    if many:
+        fig, grid = plt.subplots(len(REPORT_METRICS), len(JOINTS), squeeze=False,
+                                 figsize=(max(9.0, 0.55 * len(controllers) * len(JOINTS) + 1.5),
+                                          2.1 * len(REPORT_METRICS) + 1.6))
+        axes = [[grid[m][j] for m in range(len(REPORT_METRICS))] for j in range(len(JOINTS))]
+    else:
+        fig, grid = plt.subplots(len(JOINTS), len(REPORT_METRICS), figsize=(13, 5.2),
+                                 squeeze=False)
+        axes = [list(r) for r in grid]
     for j, joint in enumerate(JOINTS):
         for m, metric in enumerate(REPORT_METRICS):
             ax = axes[j][m]
@@ -739,17 +961,27 @@ def boxplot_figure(rows: Sequence[Mapping[str, Any]], path: Path,
                 finite = x[np.isfinite(x) & (x > 0)]
                 data.append(finite if finite.size else np.array([np.nan]))
                 lost = x.size - finite.size
-                labels.append(c.upper() + (f"\n({lost} ∞)" if lost else ""))
+                if many:
+                    labels.append(c + (f" ({lost} ∞)" if lost else ""))
+                else:
+                    labels.append(c.upper() + (f"\n({lost} ∞)" if lost else ""))
             ax.boxplot(data, whis=(5, 95), showfliers=True, widths=0.6,
                        flierprops={"markersize": 2, "alpha": 0.5})
-            ax.set_xticks(range(1, len(controllers) + 1), labels, fontsize=8)
+            if many:
+                last = m == len(REPORT_METRICS) - 1
+                ax.set_xticks(range(1, len(controllers) + 1),
+                              labels if last else [""] * len(labels), fontsize=8,
+                              rotation=55 if last else 0, ha="right", rotation_mode="anchor")
+                ax.set_title(f"{METRIC_LABELS[metric]}, {joint}", fontsize=9)
+            else:
+                ax.set_xticks(range(1, len(controllers) + 1), labels, fontsize=8)
+                if j == 0:
+                    ax.set_title(METRIC_LABELS[metric], fontsize=9)
+                if m == 0:
+                    ax.set_ylabel(joint, fontsize=9)
             ax.set_yscale("log")
             ax.tick_params(axis="y", labelsize=8)
             ax.grid(True, axis="y", which="major", alpha=0.3)
-            if j == 0:
-                ax.set_title(METRIC_LABELS[metric], fontsize=9)
-            if m == 0:
-                ax.set_ylabel(joint, fontsize=9)
     fig.suptitle(f"Monte Carlo, {len({r['draw'] for r in rows})} draws (whiskers p5–p95)",
                  fontsize=10)
     fig.tight_layout()
@@ -887,6 +1119,8 @@ def write_outputs(result: StudyResult, out: Path, command: str, figures: bool = 
                                       for (j, a, b), w in result.wins.items()])
     factors = result.factors
     write_csv(out / "factors.csv", factors)
+    glance = glance_rows(result.rows, study.controllers)
+    write_csv(out / "variants.csv", glance)
     if result.sweep:
         write_csv(out / "sweep.csv", _without_wall(result.sweep))
     if figures:
@@ -912,7 +1146,14 @@ def write_outputs(result: StudyResult, out: Path, command: str, figures: bool = 
         "",
         distributions_markdown(study),
         "",
-        "Every draw runs all three controllers on the same plant, gait, disturbance and "
+        *(["## Controllers (--variants)", "", variants_markdown(study.controllers), "",
+           f"`{FOLLOW_DELAY}`: `delay_steps` = the draw's sensor delay, no compensation in a "
+           "draw without delay. Every law answers the reference at the delayed measurement's "
+           "time + its lead, as the controller node does (state stamp + lead).",
+           ""] if tuple(study.controllers) != CONTROLLERS else []),
+        ("Every draw runs all three controllers" if tuple(study.controllers) == CONTROLLERS
+         else f"Every draw runs all {len(study.controllers)} controllers")
+        + " on the same plant, gait, disturbance and "
         "sensor-noise sequence. Status: `diverged` = non-finite, a hard stop reached, |e| > "
         f"{DIVERGENCE_ERROR:g} rad or the loop stopped; else `saturated` = a torque limit "
         "clipped the command at least once; else `ok`. Every run counts in every statistic "
@@ -921,6 +1162,12 @@ def write_outputs(result: StudyResult, out: Path, command: str, figures: bool = 
         "## Accounting",
         "",
         accounting_table(result.rows, study.n, study.controllers),
+        "",
+        "## At a glance (medians over all draws"
+        + (f"; × {GLANCE_REFERENCE.upper()}: ratio of the medians)"
+           if GLANCE_REFERENCE in study.controllers else ")"),
+        "",
+        glance_table(glance),
         "",
         "## Distributions over all draws (median, p95)",
         "",
@@ -965,7 +1212,12 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description="Monte-Carlo robustness study of AFOFTSMC, CSMC and "
-                "FTSMC on the offline loop (no ROS processes), plus a sensitivity sweep.")
+                "FTSMC on the offline loop (no ROS processes), plus a sensitivity sweep.",
+                formatter_class=argparse.RawDescriptionHelpFormatter,
+                epilog="variant options (--variants LAW+OPTION+...):\n" + "\n".join(
+                    f"  +{o:<9} {text.replace('`', '')}"
+                    + (f" ({', '.join(laws)} only)" if laws else "")
+                    for o, (_, laws, text) in VARIANT_OPTIONS.items()))
     p.add_argument("--monte-carlo", type=int, required=True, metavar="N", help="number of draws")
     p.add_argument("--seed", type=int, required=True, metavar="S", help="seed (>= 0)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="W",
@@ -979,6 +1231,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: the shipped subject01_walk1_ik.mot)")
     p.add_argument("-p", "--param", action="append", default=[], metavar="PART:NAME=VALUE",
                    help="fix a value in every draw, PART = controller | plant | reference | sensor")
+    p.add_argument("--variants", nargs="+", metavar="NAME",
+                   help="the controllers to run: LAW[+OPTION...], LAW one of "
+                        + ", ".join(CONTROLLER_TYPES) + ", OPTION one of "
+                        + ", ".join(VARIANT_OPTIONS) + " (default: "
+                        + " ".join(CONTROLLERS) + "), e.g. afoftsmc csmc afoftsmc+predict")
     p.add_argument("--no-sweep", action="store_true", help="skip the sensitivity sweep")
     p.add_argument("--no-figures", action="store_true", help="tables only")
     return p
@@ -1020,11 +1277,22 @@ def parse_fixed(items: Sequence[str]) -> dict[str, dict[str, Any]]:
 
 
 def _check(study: Study) -> None:
-    """Fail before any work if a value, file or gait cannot be used (ParameterError etc.)."""
-    for controller in study.controllers:
+    """Fail before any work if a value, file or gait cannot be used (ParameterError etc.),
+    or a variant sets a parameter that ``-p controller:`` fixes too."""
+    fixed_controller = set(study.fixed.get("controller", {}))
+    for name in study.controllers:
+        variant = parse_variant(name)
+        clash = sorted(fixed_controller & set(variant.parameters))
+        if clash:
+            raise UsageError(f"--variants {name} sets {', '.join(clash)}, which -p controller: "
+                             "fixes too: drop one of them")
         params = study.draw(0)
-        load_scenario(controller, "nominal", duration=study.duration,
-                      overrides={p: params.get(p, {}) for p in ("controller", "plant", "reference")})
+        # a delay-following option is checked with a delay, even if draw 0 has none
+        sensor = {**params["sensor"], "delay": max(1, int(params["sensor"].get("delay", 0)))}
+        controller = {**params["controller"], **variant.overrides({**params, "sensor": sensor})}
+        load_scenario(variant.law, "nominal", duration=study.duration,
+                      overrides={"controller": controller, "plant": params.get("plant", {}),
+                                 "reference": params.get("reference", {})})
     sensor_config(study.draw(0)["sensor"])
     fixed_source = study.fixed.get("reference", {}).get("gait.source")
     for source in [fixed_source] if fixed_source else study.gait_files:
@@ -1053,8 +1321,10 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None,
         output = args.output or Path("bags") / datetime.now().strftime("monte_carlo_%Y%m%d-%H%M%S")
         if (output / "report.md").exists():
             raise UsageError(f"{output} holds a report already: choose another --output")
+        controllers = CONTROLLERS if args.variants is None else parse_variants(args.variants)
         study = Study(seed=args.seed, n=args.monte_carlo, duration=args.duration,
-                      fixed=parse_fixed(args.param), gait_files=gait_files)
+                      fixed=parse_fixed(args.param), gait_files=gait_files,
+                      controllers=controllers)
         _check(study)
     except UsageError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)

@@ -1,7 +1,10 @@
 """Monte-Carlo robustness study: the measurement model, reproducible draws, accounting of every
-run, the report's statistics against a direct computation, the command line."""
+run, the report's statistics against a direct computation, the command line, the variants
+(LAW[+OPTION...]) and the timing of a law's reference behind a sensor delay."""
 import csv
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,7 +13,7 @@ from exo_afoftsmc import experiment, monte_carlo as mc
 from exo_afoftsmc.closed_loop import run
 from exo_afoftsmc.scenario import load_scenario
 from exo_afoftsmc.sensor import Sensor, SensorConfig, encoder_resolution
-from exo_afoftsmc.errors import ParameterError
+from exo_afoftsmc.errors import ExoError, ParameterError
 
 SHORT = 0.3      # s: keeps every loop here at 300 steps
 N = 4
@@ -334,3 +337,197 @@ def test_a_loop_that_blows_up_is_a_diverged_run(monkeypatch):
     row = mc.run_one("csmc", {}, 0.01)
     assert row["status"] == "diverged" and "math domain error" in row["reason"]
     assert row["rmse_hip"] == math.inf and row["chattering_knee"] == math.inf
+
+
+# ---- variants: LAW[+OPTION...] -------------------------------------------------------------
+
+GOLDEN = Path(__file__).parent / "data" / "monte_carlo_default_seed1.json"
+NO_LIMIT = {"torque_limit": [math.inf, math.inf]}
+
+
+def test_the_default_study_is_the_one_before_variants():
+    """Rows and draws of monte_carlo.py as it was before --variants (commit 0acd8c6), run on
+    the laws and loop of commit 8738a15 (the loop samples the reference at the measurement's
+    time since a95db28): seed 1, 3 draws of 0.3 s, as drawn and with delay 1 / no actuator
+    limit. The default study and an explicit `--variants afoftsmc csmc ftsmc` reproduce them
+    exactly; a change of the laws, the plant or the loop shows here too."""
+    golden = json.loads(GOLDEN.read_text())
+    assert mc.Study(seed=1, n=1).controllers == ("afoftsmc", "csmc", "ftsmc") == mc.CONTROLLERS
+    for name, case in golden.items():
+        for controllers in (mc.CONTROLLERS, mc.parse_variants(["afoftsmc", "csmc", "ftsmc"])):
+            st = mc.Study(seed=1, n=3, duration=0.3, fixed=case["fixed"], controllers=controllers)
+            res = mc.run_study(st, workers=1, sweep=False, show_progress=False)
+            assert _table(res) == case["rows"], name
+            assert res.draws == case["draws"], name
+
+
+def test_variant_names_parse_into_law_and_options():
+    v = mc.parse_variant("afoftsmc+predict+dob")
+    assert (v.name, v.law, v.options) == ("afoftsmc+predict+dob", "afoftsmc", ("predict", "dob"))
+    assert v.parameters == ("delay_compensation", "delay_steps", "disturbance_observer")
+    assert mc.parse_variant("csmc") == mc.Variant("csmc", "csmc", ())
+    draw = {"sensor": {"delay": 2}, "plant": {"torque_limit": [120.0, 80.0]}}
+    assert v.overrides(draw) == {"delay_compensation": "predict", "delay_steps": 2,
+                                 "disturbance_observer": "dob"}
+    # +predict follows the draw's delay and is off without one; +predict1 is fixed
+    assert mc.parse_variant("ftsmc+predict").overrides({"sensor": {"delay": 0}}) == {}
+    assert mc.parse_variant("ftsmc+predict1").overrides({"sensor": {"delay": 0}}) == \
+        {"delay_compensation": "predict", "delay_steps": 1}
+    assert mc.parse_variant("csmc+limit").overrides(draw) == {"torque_limit": [120.0, 80.0]}
+    assert mc.parse_variant("csmc+limit").overrides({}) == {"torque_limit": [math.inf, math.inf]}
+    # every option of the one table has overrides and a description
+    for option, (values, laws, text) in mc.VARIANT_OPTIONS.items():
+        assert values and text and set(laws) <= set(mc.CONTROLLERS), option
+
+
+@pytest.mark.parametrize("names, expected", [
+    (["afoftsmc+foo", "bar", "csmc"], ["afoftsmc+foo", "+foo", "bar: no law 'bar'", "2 names"]),
+    (["csmc+eps"], ["csmc+eps: +eps applies to afoftsmc only"]),
+    (["afoftsmc+predict+predict1"], ["+predict and +predict1 both set delay_steps"]),
+    (["afoftsmc+predict+predict"], ["an option given twice"]),
+    (["afoftsmc+"], ["'+' with nothing after it"]),
+    (["csmc", "csmc"], ["given twice: csmc"]),
+    ([], ["at least one"]),
+])
+def test_bad_variant_names_are_refused_each_named(names, expected):
+    with pytest.raises(mc.UsageError) as exc:
+        mc.parse_variants(names)
+    for text in expected:
+        assert text in str(exc.value)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--variants", "afoftsmc", "afoftsmc+nope"], "afoftsmc+nope: unknown option +nope"),
+    (["--variants", "afoftsmc+predict", "-p", "controller:delay_steps=2"],
+     "sets delay_steps, which -p controller: fixes too"),
+])
+def test_bad_variants_on_the_command_line_exit_2(argv, message, capsys, tmp_path):
+    with pytest.raises(SystemExit) as exc:
+        experiment.main(["--monte-carlo", "2", "--seed", "1", "--output", str(tmp_path / "o"),
+                         *argv])
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def _rows(study):
+    res = mc.run_study(study, workers=1, sweep=False, show_progress=False)
+    return {(r["draw"], r["controller"]): r for r in _table(res)}
+
+
+def _metrics(row):
+    return {k: v for k, v in row.items() if k != "controller"}
+
+
+def test_a_variant_runs_with_its_overrides_and_follows_the_study_delay():
+    """With one period of delay afoftsmc+predict is another run than afoftsmc (the paper law
+    diverges or is far worse); without delay +predict is off and the rows are the law's."""
+    names = ("afoftsmc", "afoftsmc+predict", "afoftsmc+predict1")
+    delayed = _rows(mc.Study(seed=1, n=2, duration=SHORT, controllers=names,
+                             fixed={"sensor": {"delay": 1}, "plant": NO_LIMIT}))
+    undelayed = _rows(mc.Study(seed=1, n=2, duration=SHORT, controllers=names,
+                               fixed={"sensor": {"delay": 0}, "plant": NO_LIMIT}))
+    for i in range(2):
+        plain, comp = delayed[(i, "afoftsmc")], delayed[(i, "afoftsmc+predict")]
+        assert _metrics(comp) != _metrics(plain)
+        assert comp["status"] == "ok" and comp["rmse_late_knee"] < plain["rmse_late_knee"]
+        # at delay 1, +predict and +predict1 are the same parameters
+        assert _metrics(delayed[(i, "afoftsmc+predict1")]) == _metrics(comp)
+        assert _metrics(undelayed[(i, "afoftsmc+predict")]) == _metrics(undelayed[(i, "afoftsmc")])
+        # ... while a prediction without delay would have changed the run
+        assert _metrics(undelayed[(i, "afoftsmc+predict1")]) != _metrics(undelayed[(i, "afoftsmc")])
+
+
+def test_the_variant_overrides_reach_the_scenario(monkeypatch):
+    seen = []
+    real = mc.load_scenario
+
+    def spy(controller, case, **kwargs):
+        seen.append((controller, dict(kwargs["overrides"]["controller"])))
+        return real(controller, case, **kwargs)
+
+    monkeypatch.setattr(mc, "load_scenario", spy)
+    st = mc.Study(seed=2, n=1, duration=0.01, controllers=("csmc", "ftsmc+predict+limit"),
+                  fixed={"sensor": {"delay": 2}, "controller": {"csmc.q_c": 60.0}})
+    mc.run_draw((st, 0))
+    limit = st.draw(0)["plant"]["torque_limit"]
+    assert seen == [("csmc", {"csmc.q_c": 60.0}),
+                    ("ftsmc", {"csmc.q_c": 60.0, "delay_compensation": "predict",
+                               "delay_steps": 2, "torque_limit": limit})]
+
+
+class LeadRecorder(Recorder):
+    """A delay-compensated law stand-in: records the time of the reference it is given."""
+
+    def __init__(self, lead):
+        super().__init__()
+        self.lead_time = lead
+        self.times = []
+
+    def step(self, x, ref):
+        self.times.append(ref.t)
+        return super().step(x, ref)
+
+
+@pytest.mark.parametrize("sensor_delay, lead_steps", [(0, 1), (1, 1), (2, 2), (2, 1), (1, 0)])
+def test_every_law_gets_the_reference_at_the_measurement_time_plus_its_lead(sensor_delay,
+                                                                           lead_steps):
+    """What the study's +predict relies on: behind a sensor delay d the loop gives the law the
+    reference at t(k − d) + lead (the node's state stamp + lead), t(0) + lead while the sensor
+    still repeats its first reading; with delay_steps = d that is the reference at t(k)."""
+    gait, _, plant, _ = load_scenario("csmc", "nominal", duration=0.02).build()
+    dt = plant.config.dt
+    law = LeadRecorder(lead_steps * dt)
+    run(gait, law, plant, 20, sensor=Sensor(SensorConfig(delay=sensor_delay)))
+    k = np.arange(20)
+    np.testing.assert_allclose(law.times, (np.maximum(k - sensor_delay, 0) + lead_steps) * dt,
+                               atol=1e-12)
+
+
+def test_a_prediction_over_the_sensor_delay_restores_the_undelayed_tracking():
+    """AFOFTSMC+predict behind a one-period sensor delay on the nominal plant tracks as well as
+    the law without delay (late RMSE within 20 %), where the paper law with the same delay
+    does not (its late RMSE is over 3x larger, or it diverges)."""
+    def late(delay, compensation):
+        sc = load_scenario("afoftsmc", "nominal", duration=1.0, overrides={"controller": {
+            "delay_compensation": compensation, "delay_steps": max(delay, 1)}})
+        gait, law, plant, steps = sc.build()
+        with np.errstate(all="ignore"):
+            try:
+                r = run(gait, law, plant, steps, sensor=Sensor(SensorConfig(delay=delay)))
+            except (ExoError, ValueError, ArithmeticError):    # a diverging plant
+                return np.array([math.inf, math.inf])
+        e = mc.late_rmse(r.e)
+        return np.where(np.isfinite(e), e, math.inf)
+    undelayed, predicted, plain = late(0, "none"), late(1, "predict"), late(1, "none")
+    assert np.all(predicted < 1.2 * undelayed), (predicted, undelayed)
+    assert np.all(plain > 3 * predicted), (plain, predicted)
+
+
+def test_variant_studies_are_reproducible_and_worker_independent():
+    st = mc.Study(seed=5, n=3, duration=SHORT, fixed={"sensor": {"delay": 1}},
+                  controllers=("csmc+predict", "afoftsmc+predict", "afoftsmc"))
+    one = mc.run_study(st, workers=1, sweep=False, show_progress=False)
+    assert _table(mc.run_study(st, workers=2, sweep=False, show_progress=False)) == _table(one)
+    assert _table(mc.run_study(st, workers=1, sweep=False, show_progress=False)) == _table(one)
+    assert [r["controller"] for r in one.rows] == list(st.controllers) * 3
+
+
+def test_glance_table_and_variant_outputs(tmp_path):
+    st = mc.Study(seed=3, n=3, duration=SHORT, controllers=("afoftsmc+predict", "csmc"))
+    res = mc.run_study(st, workers=1, sweep=False, show_progress=False)
+    lines = {g["controller"]: g for g in mc.glance_rows(res.rows, st.controllers)}
+    for c in st.controllers:
+        assert sum(lines[c][s] for s in mc.STATUSES) == 3
+        for joint in mc.JOINTS:
+            x = mc.column(res.rows, c, f"rmse_late_{joint}")
+            assert lines[c][f"median_rmse_late_{joint}"] == pytest.approx(np.median(x))
+            torque = f"median_rms_torque_{joint}"
+            assert lines[c][f"rms_torque_{joint}_vs_csmc"] == pytest.approx(
+                lines[c][torque] / lines["csmc"][torque])
+        assert lines["csmc"][f"rmse_late_{joint}_vs_csmc"] == 1.0
+    report = mc.write_outputs(res, tmp_path, "exo_experiment ...", figures=False).read_text()
+    assert "## Controllers (--variants)" in report and "`delay_compensation: predict`" in report
+    assert "Every draw runs all 2 controllers" in report and "× CSMC hip" in report
+    with open(tmp_path / "variants.csv") as fh:
+        assert [r["controller"] for r in csv.DictReader(fh)] == list(st.controllers)
