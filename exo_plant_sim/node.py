@@ -2,8 +2,9 @@
 
 Lockstep (default): the plant owns time. It publishes ``/clock`` = kT and state k on
 ``/joint_states``, waits for the effort command stamped kT, applies it over one period and
-publishes k+1. Real time: it steps on a 1 kHz wall timer with zero-order hold of the latest
-command, counting missed periods and state→command latency. ros2_control: it behaves on the
+publishes k+1. Real time: it steps on a 1 kHz wall timer, and at each tick takes the newest
+command for the next period (zero-order hold; a command answering state k acts from tick k+1
+on: the one-sample delay of hardware), counting missed periods and state→command latency. ros2_control: it behaves on the
 wire like a ros2_control robot (controller_manager with joint_state_broadcaster and
 effort_controllers/JointGroupEffortController): every update (1/dt on the wall clock) it
 publishes all the robot's joints on ``/joint_states`` stamped with the wall clock, and applies
@@ -66,6 +67,8 @@ class PlantSimNode(Node):
         self.k = 0
         self.command = np.zeros(2)
         self.command_k = -1
+        self.latched = np.zeros(2)
+        self.latched_k = -1
         self.rejected: dict[str, int] = {}
         self.resends = 0
         self.missed_periods = 0
@@ -234,11 +237,14 @@ class PlantSimNode(Node):
             self.publish_state()
 
     def realtime_tick(self) -> None:
-        """Advance the plant to the wall clock, holding the latest command (zero-order hold).
+        """Advance the plant to the wall clock under the command latched at the previous tick,
+        publish the state, then latch the newest command for the next period.
 
-        A tick that comes late integrates every period it missed with the held command, as
-        the physical leg would; only the newest state is published, the others are counted
-        as missed periods."""
+        As on hardware (and in the ros2_control mode) a command computed from state k, which
+        arrives during period k, acts from tick k+1 on: x(k+1) = F(x(k), u(k−1)), one sample of
+        delay at least. A tick that comes late integrates every period it missed with the
+        latched command, as the physical leg would under the command its drive holds; only the
+        newest state is published, the others are counted as missed periods."""
         if not self.running:
             return
         due = (time.monotonic_ns() - self._t0) // self.dt_ns
@@ -246,12 +252,13 @@ class PlantSimNode(Node):
         if behind < 1:
             return
         self.missed_periods += behind - 1
-        stale = self.command_k < self.k - int(self.p["command_timeout"] / self.dt)
-        u = self.safe_torque() if stale else self.command
+        stale = self.latched_k < self.k - int(self.p["command_timeout"] / self.dt)
+        u = self.safe_torque() if stale else self.latched
         for _ in range(min(behind, self.steps - self.k) - 1):
             if not self._integrate(u):
                 return
         self.advance(u)
+        self.latched, self.latched_k = self.command, self.command_k
 
     def safe_torque(self) -> np.ndarray:
         if self.p["safe_torque"] == "damping":

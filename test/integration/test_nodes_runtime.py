@@ -12,9 +12,11 @@ from sensor_msgs.msg import JointState
 
 from exo_afoftsmc import ros_io
 from exo_afoftsmc.config_files import config_dir
-from helpers import call_service, read_log, ros_env, running, stop, test_node
+from helpers import (call_service, read_bag, read_log, ros_env, run_experiment, running, stamps, stop,
+                     test_node)
 
 JOINTS = ["hip_flexion_r", "knee_flexion_r"]
+T_NS = 1_000_000
 
 
 def node_cmd(module, *args):
@@ -104,3 +106,25 @@ def test_realtime_mode_runs_5_s_and_reports_deadline_misses(tmp_path, ros_domain
     print(f"realtime: {missed} missed periods of 5000 ({missed / 50:.2f} %)")
     print(re.search(r"latency_us_p50': [0-9.]+, 'latency_us_p99': [0-9.]+, 'latency_us_max': [0-9.]+", log).group(0))
     assert missed < 0.5 * 5000
+
+
+def test_realtime_mode_applies_a_command_from_the_tick_after_its_state(tmp_path, ros_domain):
+    """The one-sample delay of hardware: the torque the plant reports over period k → k+1
+    (the effort of state k+1) is the command answering state k−1 or older, never the answer to
+    state k, which arrives during period k and is latched at tick k+1."""
+    proc = run_experiment(tmp_path, "csmc", "mismatch", ros_domain, "--time-mode", "realtime",
+                          "--duration", "2.0")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    bag = read_bag(tmp_path / "csmc_mismatch")
+    states, commands = bag["/joint_states"], bag["/exo_controller/effort_command"]
+    answer = {int(k): tuple(m.effort) for k, (_, m) in zip(stamps(commands) // T_NS, commands)}
+    answered = {u: k for k, u in sorted(answer.items(), reverse=True) if u != (0.0, 0.0)}
+    applied = {int(k): tuple(m.effort) for k, (_, m) in zip(stamps(states) // T_NS, states)}
+    assert len(answered) > 1000 and len(applied) > 1500, (len(answered), len(applied))
+    too_new = [(k, answered[u]) for k, u in applied.items() if u in answered and answered[u] > k - 2]
+    assert not too_new, f"(state, answered state) {too_new[:5]}: a command acted in its own period"
+    unsent = [k for k, u in applied.items() if u not in answered and u != (0.0, 0.0)]
+    assert not unsent, f"states {unsent[:5]}: a torque that no command carried was applied"
+    # How often the answer came in time for the next tick depends on the machine (BENCHMARKS.md).
+    in_time = sum(answered.get(u) == k - 2 for k, u in applied.items())
+    assert in_time > 0.2 * len(applied), (in_time, len(applied))
