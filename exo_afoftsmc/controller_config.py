@@ -11,6 +11,7 @@ from exo_afoftsmc.delay import DELAY_COMPENSATIONS, StatePredictor
 from exo_afoftsmc.disturbance_observer import DISTURBANCE_OBSERVERS, DisturbanceObserver, DobConfig
 from exo_afoftsmc.errors import ParameterError
 from exo_afoftsmc.param_spec import ParamSpec, resolve
+from exo_afoftsmc.realtime import REALTIME_PARAMS
 from exo_afoftsmc.safety import SAFE_TORQUES, SafeController, SafetyConfig, SafetyFilter
 from exo_afoftsmc.sliding_mode import (CONTROLLER_TYPES, AfoftsmcConfig, ControlLaw, CsmcConfig,
                                        FtsmcConfig, LawConfigs, make_law)
@@ -105,6 +106,7 @@ CONTROLLER_NODE_PARAMS = CONTROLLER_PARAMS + [
     ParamSpec("time_jump_threshold", 0.1, "a state stamped this much [s] before the last one is "
               "a time reset (memory cleared), a smaller step back is rejected as out of order",
               0.0, 3600.0),
+    *REALTIME_PARAMS,
 ]
 
 

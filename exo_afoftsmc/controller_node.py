@@ -46,6 +46,7 @@ from exo_afoftsmc.controller_config import (CONTROLLER_NODE_PARAMS, CONTROLLER_P
                                             safety_config)
 from exo_afoftsmc.errors import ExoError, InputError, ParameterError
 from exo_afoftsmc.param_spec import resolve
+from exo_afoftsmc.realtime import REALTIME_PARAMS, apply as apply_realtime, realtime_config
 from exo_reference.trajectory import TrajectorySampler
 
 NODE_PARAMS = CONTROLLER_NODE_PARAMS
@@ -53,6 +54,7 @@ NODE_PARAMS = CONTROLLER_NODE_PARAMS
 _READ_ONLY = ("controller_type", "joint_names", "dt", "trigger", "publish_internals", "recorders",
               "afoftsmc.memory", "afoftsmc.lambda", "start_enabled", "autostart",
               "delay_compensation", "delay_steps", "disturbance_observer") + tuple(
+    s.name for s in REALTIME_PARAMS) + tuple(
     s.name for s in CONTROLLER_PARAMS if s.name.startswith("model."))
 _CORE = tuple(s.name for s in CONTROLLER_PARAMS)
 #: the final safe command: how often it is sent, and how long its acknowledgement is awaited
@@ -149,6 +151,7 @@ class ControllerNode(LifecycleNode):
         self.rejected: dict[str, int] = {}
         self.events: dict[str, int] = {"time_resets": 0, "memory_resets": 0, "faults": 0}
         self.compute_ns = np.zeros(4096, dtype=np.int64)
+        self.realtime_applied: dict[str, str] = {}
         self.deadline_misses = 0
         self.latest_state: JointState | None = None
         self.state_sub = None
@@ -167,6 +170,7 @@ class ControllerNode(LifecycleNode):
             self.p = ros_io.parameter_changes(
                 [self.get_parameter(s.name) for s in NODE_PARAMS], NODE_PARAMS, self.p)
             self.ctl = build_controller({k: self.p[k] for k in _CORE})
+            rt = realtime_config(self.p)
         except ParameterError as exc:
             self.get_logger().error(f"configure failed: {exc}")
             return _FAILURE
@@ -175,6 +179,10 @@ class ControllerNode(LifecycleNode):
         self.signal_names = [f"{g}/{j}" for g in ("q_d", "dq_d") + tuple(self.ctl.signal_groups)
                              for j in self.joints]
         self._signal_values = np.zeros(len(self.signal_names))
+        self._cmd_msg = ros_io.make_joint_state(0, self.joints)
+        self._group_msg = Float64MultiArray()
+        self._internals_msg = ros_io.make_joint_state(0, self.signal_names)
+        self._group_recorders = 0
         self.pub_cmd = self.create_publisher(JointState, ros_io.COMMAND_TOPIC, ros_io.LOOP_QOS)
         self.pub_group = self.create_publisher(Float64MultiArray, ros_io.GROUP_COMMAND_TOPIC,
                                                ros_io.LOOP_QOS)
@@ -195,8 +203,13 @@ class ControllerNode(LifecycleNode):
                                                     clock=ros_io.steady_clock()))
             self._subscribe_states()
         self.configured = True
+        applied, warnings = apply_realtime(rt)
+        for warning in warnings:
+            self.get_logger().warn(warning)
+        self.realtime_applied = applied
         self.get_logger().info(f"{self.ctl.name} controller configured, joints {self.joints}, "
-                               f"dt {self.dt} s, {'real time' if self.realtime else 'simulated time'}")
+                               f"dt {self.dt} s, {'real time' if self.realtime else 'simulated time'}"
+                               + (f", real-time options: {applied}" if applied else ""))
         return _SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -312,6 +325,7 @@ class ControllerNode(LifecycleNode):
         if not self.realtime and self.pub_cmd.get_subscription_count() < 1:
             return
         self._ready_timer.cancel()
+        self._count_group_recorders()
         if self.state_sub is None:
             self._subscribe_states()
         self.listening = True
@@ -387,19 +401,20 @@ class ControllerNode(LifecycleNode):
             self._send(stamp, self.ctl.safety.safe(x), safe=True)
             return
         self._send(stamp, u)
+        elapsed = time.perf_counter_ns() - t0
+        self.compute_ns[self.steps % len(self.compute_ns)] = elapsed
+        if elapsed > self.dt * 1e9:
+            self.deadline_misses += 1
         if self.steps == 0:
             self.get_logger().info(f"first command, answering the state stamped {stamp} ns")
+        self.steps += 1
         if self.p["publish_internals"]:
             vals = self._signal_values
             n = len(self.joints)
             vals[:n], vals[n:2 * n] = ref.q, ref.dq
             vals[2 * n:] = self.ctl.signals.ravel()
-            self.pub_internals.publish(ros_io.make_joint_state(stamp, self.signal_names, position=vals))
-        elapsed = time.perf_counter_ns() - t0
-        self.compute_ns[self.steps % len(self.compute_ns)] = elapsed
-        if elapsed > self.dt * 1e9:
-            self.deadline_misses += 1
-        self.steps += 1
+            self.pub_internals.publish(ros_io.fill_joint_state(self._internals_msg, stamp,
+                                                               position=vals.tolist()))
 
     def _time_ok(self, stamp: int) -> bool:
         """False for a small step back in time (rejected); a jump by more than
@@ -424,11 +439,26 @@ class ControllerNode(LifecycleNode):
                                 f"{self.fault}\n{traceback.format_exc()}")
 
     def _send(self, stamp: int, u: np.ndarray, safe: bool = False) -> None:
-        cmd = ros_io.make_joint_state(stamp, self.joints, effort=u)
+        """The command on ``~/effort_command``, and on the group topic when a node other than
+        a recorder subscribes to it (a ros2_control effort controller); the final zero torque
+        goes to both always (:meth:`send_final`)."""
+        data = u.tolist()
+        cmd = ros_io.fill_joint_state(self._cmd_msg, stamp, effort=data)
         self.pub_cmd.publish(cmd)
-        self.pub_group.publish(Float64MultiArray(data=u.tolist()))
+        if self.pub_group.get_subscription_count() > self._group_recorders:
+            self._group_msg.data = data
+            self.pub_group.publish(self._group_msg)
         self.last_command, self.last_stamp = cmd, stamp
         self.safe_steps += safe
+
+    def _count_group_recorders(self) -> None:
+        """How many subscriptions to the group command topic belong to recorders (nodes that
+        subscribe to the internals); refreshed once a second."""
+        recorders = {(i.node_namespace, i.node_name)
+                     for i in self.get_subscriptions_info_by_topic(ros_io.INTERNALS_TOPIC)}
+        self._group_recorders = sum(
+            (i.node_namespace, i.node_name) in recorders
+            for i in self.get_subscriptions_info_by_topic(ros_io.GROUP_COMMAND_TOPIC))
 
     def state_watchdog(self) -> None:
         """Real time only: no state for ``state_timeout`` → safe torque, every period
@@ -529,6 +559,8 @@ class ControllerNode(LifecycleNode):
                                   "deadline_misses": self.deadline_misses,
                                   "rejected": dict(self.rejected), **self.events,
                                   "limits": self.ctl.safety.count_table()}
+        if self.realtime_applied:
+            out["realtime"] = dict(self.realtime_applied)
         if self.fault is not None:
             out["fault"] = self.fault
         if n:
@@ -538,6 +570,7 @@ class ControllerNode(LifecycleNode):
         return out
 
     def publish_diagnostics(self) -> None:
+        self._count_group_recorders()
         mode = self.mode()
         level = ("error" if mode in ("e-stop", "stale states", "fault", "no reference") else
                  "warn" if self.rejected or mode in ("disabled", "inactive") else "ok")

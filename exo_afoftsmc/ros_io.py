@@ -184,27 +184,43 @@ class JointMap:
         return self._idx
 
 
-def _pick(values: Sequence[float], idx: list[int], n_names: int, field: str, source: str) -> np.ndarray:
+def _pick(values: Sequence[float], idx: list[int], n_names: int, field: str, source: str,
+          out: np.ndarray) -> None:
+    """``out[:] = values[idx]``; InputError on a length mismatch or a non-finite value."""
     if len(values) != n_names:
         raise InputError(source, f"{field} has {len(values)} entries for {n_names} names")
-    arr = np.array([values[i] for i in idx], dtype=float)
-    if not np.all(np.isfinite(arr)):
-        raise InputError(source, f"non-finite {field} {arr.tolist()}")
-    return arr
+    picked = [values[i] for i in idx]
+    if not all(map(math.isfinite, picked)):
+        raise InputError(source, f"non-finite {field} {picked}")
+    out[:] = picked
 
 
 def joint_state_to_state(msg: JointState, joints: JointMap) -> np.ndarray:
     """x = [q, q̇] (4,) from a JointState, by joint name; InputError if unusable."""
     idx = joints.indices(msg.name)
-    n = len(msg.name)
-    q = _pick(msg.position, idx, n, "position", joints.source)
-    dq = _pick(msg.velocity, idx, n, "velocity", joints.source)
-    return np.concatenate([q, dq])
+    n, m = len(msg.name), len(idx)
+    x = np.empty(2 * m)
+    _pick(msg.position, idx, n, "position", joints.source, x[:m])
+    _pick(msg.velocity, idx, n, "velocity", joints.source, x[m:])
+    return x
 
 
 def joint_state_efforts(msg: JointState, joints: JointMap) -> np.ndarray:
     idx = joints.indices(msg.name)
-    return _pick(msg.effort, idx, len(msg.name), "effort", joints.source)
+    u = np.empty(len(idx))
+    _pick(msg.effort, idx, len(msg.name), "effort", joints.source, u)
+    return u
+
+
+def fill_joint_state(msg: JointState, stamp_ns: int, position: Sequence[float] | None = None,
+                     effort: Sequence[float] | None = None) -> JointState:
+    """A preallocated JointState (names set once) restamped and refilled in place."""
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+    if position is not None:
+        msg.position = position
+    if effort is not None:
+        msg.effort = effort
+    return msg
 
 
 def make_joint_state(stamp_ns: int, names: Sequence[str], position: Sequence[float] = (),

@@ -93,6 +93,8 @@ class SafetyFilter:
         self._kg, self._dg = np.array(c.guard_stiffness), np.array(c.guard_damping)
         self._vmax, self._dv = np.array(c.velocity_limit), np.array(c.velocity_damping)
         self._ds = np.array(c.safe_damping)
+        self._bounds = tuple(zip(c.soft_lower, c.soft_upper, c.velocity_limit, c.torque_limit,
+                                 self._max_step.tolist()))
 
     def reset(self) -> None:
         """Forget the previous command (the rate limit starts from zero torque)."""
@@ -105,8 +107,30 @@ class SafetyFilter:
         dq = np.nan_to_num(np.asarray(x[2:], dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
         return np.clip(-self._ds * dq, -self._limit, self._limit)
 
+    def _inside(self, x: np.ndarray, u: np.ndarray) -> bool:
+        """True when no stage of the chain would change u (finite, no guard near, within the
+        torque and rate limits): then the chain's output is u itself. Plain floats: for two
+        joints this costs a fraction of the array chain."""
+        h = self.config.guard_horizon
+        q0, q1, dq0, dq1 = x.tolist()
+        last = self.last.tolist()
+        for (lo, hi, vmax, lim, step), q, dq, uj, prev in zip(self._bounds, (q0, q1), (dq0, dq1),
+                                                              u.tolist(), last):
+            pred = q + dq * h
+            if not (math.isfinite(uj) and lo <= pred <= hi and -vmax <= dq <= vmax
+                    and -lim <= uj <= lim and prev - step <= uj <= prev + step):
+                return False
+        return True
+
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         u = np.array(u, dtype=float)
+        if len(x) == 4 and self._inside(x, u):
+            self.last = u
+            return u
+        return self._chain(x, u)
+
+    def _chain(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The whole chain of the module docstring, in arrays, with its counters."""
         bad = ~np.isfinite(u)
         if bad.any():
             self.counts["non_finite"] += bad

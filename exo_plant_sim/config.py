@@ -8,6 +8,7 @@ import numpy as np
 
 from exo_afoftsmc.errors import InputError, ParameterError
 from exo_afoftsmc.param_spec import ParamSpec, resolve
+from exo_afoftsmc.realtime import REALTIME_PARAMS
 from exo_plant_sim.disturbance import DISTURBANCE_KINDS, DisturbanceConfig
 from exo_plant_sim.dynamics import LegParams
 from exo_plant_sim.opensim_plant import DEFAULT_MODEL, MUSCLE_MODES, OpenSimPlantConfig
@@ -103,6 +104,7 @@ PLANT_NODE_PARAMS = PLANT_PARAMS + [
               "ros2_control: robot-side watchdog, apply safe_torque while the newest accepted "
               "command is older than this [s]; 0 = off, as in ros2_control (ros2_controllers#95)",
               0.0, 3600.0),
+    *REALTIME_PARAMS,
 ]
 
 

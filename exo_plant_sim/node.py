@@ -27,6 +27,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from exo_afoftsmc import ros_io
 from exo_afoftsmc.errors import ExoError, InputError, ParameterError, SimulationError
+from exo_afoftsmc.realtime import apply as apply_realtime, realtime_config
 from exo_plant_sim.config import (PLANT_NODE_PARAMS, PLANT_PARAMS, initial_state, make_plant,
                                   plant_config)
 from exo_plant_sim.plant import Plant
@@ -51,6 +52,7 @@ class PlantSimNode(Node):
         self.p = p
         self.plant_params = {k: p[k] for k in (s.name for s in PLANT_PARAMS)}
         plant_config(self.plant_params)
+        self.realtime_options = realtime_config(p)
         self.dt = p["dt"]
         self.dt_ns = ros_io.step_to_ns(1, self.dt)
         self.steps = int(round(p["duration"] / self.dt))
@@ -160,7 +162,11 @@ class PlantSimNode(Node):
             return
         self._start_timer.cancel()
         self.running = True
-        self.get_logger().info(f"starting at x0 = {np.round(self.plant.x, 6).tolist()}")
+        applied, warnings = apply_realtime(self.realtime_options)
+        for warning in warnings:
+            self.get_logger().warn(warning)
+        self.get_logger().info(f"starting at x0 = {np.round(self.plant.x, 6).tolist()}"
+                               + (f", real-time options: {applied}" if applied else ""))
         if self.robot:
             self._t0 = time.monotonic_ns()
             self.robot_update()

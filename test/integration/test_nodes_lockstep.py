@@ -39,8 +39,10 @@ def test_one_state_and_one_command_per_step_with_consecutive_stamps(ros_run):
         st = stamps(msgs)
         assert len(st) == steps, topic
         np.testing.assert_array_equal(st, np.arange(steps) * T_NS, err_msg=topic)
+    # The group command (for a ros2_control effort controller) has no consumer but the
+    # recorder here: only the final zero torque goes out on it.
     group = [list(m.data) for _, m in bag["/effort_controller/commands"]]
-    assert len(group) == steps + FINAL_SENDS and group[steps:] == [[0.0, 0.0]] * FINAL_SENDS
+    assert group == [[0.0, 0.0]] * FINAL_SENDS
     assert len(bag["/clock"]) == steps
     assert list(bag["/joint_states"][0][1].name) == JOINTS
 

@@ -112,3 +112,32 @@ def test_random_commands_always_end_finite_and_within_limits():
 def test_bad_safety_parameters_are_refused_by_name(kw, name):
     with pytest.raises(ParameterError, match=name):
         SafetyConfig(**kw)
+
+
+def test_pass_through_path_equals_the_full_chain_with_its_counters():
+    """``step`` skips the array chain when no stage would act; on states and torques at, inside
+    and beyond every limit (equalities included) it returns exactly what the chain returns and
+    counts the same events. The chain is run on a second filter through ``_chain``."""
+    rng = np.random.default_rng(4)
+    cfg = SafetyConfig(torque_limit=(120.0, 80.0), torque_rate_limit=(5e4, 4e4),
+                       soft_lower=(-0.6, -0.08), soft_upper=(2.0, 2.3), velocity_limit=(8.0, 12.0))
+    fast, full = SafetyFilter(cfg), SafetyFilter(cfg)
+    edges = [(2.0 - 8.0 * cfg.guard_horizon, 2.3 - 12.0 * cfg.guard_horizon, 8.0, 12.0, 120.0, -80.0)]
+    took_shortcut = 0
+    for k in range(4000):
+        if k < len(edges):
+            q0, q1, dq0, dq1, u0, u1 = edges[k]
+        else:
+            wide = k % 2
+            q0, q1 = rng.uniform(-0.9, 2.6, 2) if wide else rng.uniform(0.0, 1.5, 2)
+            dq0, dq1 = rng.uniform(-15, 15, 2) if wide else rng.uniform(-5, 5, 2)
+            u0, u1 = rng.normal(0, 100, 2) if wide else fast.last + rng.normal(0, 10, 2)
+            if k % 7 == 0:
+                u0, u1 = np.array([u0, u1]) * np.inf if k % 14 == 0 else (np.nan, u1)
+        x, u = np.array([q0, q1, dq0, dq1]), np.array([u0, u1])
+        took_shortcut += fast._inside(x, np.array(u, dtype=float))
+        out_fast, out_full = fast.step(x, u), full._chain(x, u)
+        np.testing.assert_array_equal(out_fast, out_full, err_msg=f"step {k}: x {x}, u {u}")
+        assert np.isfinite(out_fast).all()
+    assert fast.count_table() == full.count_table()
+    assert 200 < took_shortcut < 3800, took_shortcut
