@@ -21,6 +21,12 @@ exo_controller:
     delay_compensation: predict    # the law answers the state one period ahead (README "On hardware")
     delay_steps: 1
     recovery: manual               # after stale states or an e-stop: resume only on ~/enable true
+    # Real-time execution of the loop's thread (README "Real-time execution"), as
+    # controller_manager's defaults: SCHED_FIFO 50 where permitted (else one warning).
+    thread_priority: 50
+    lock_memory: true
+    cpu_affinity: ""               # e.g. "1": pin the loop to a core kept free of other work
+    gc: freeze
     joint_names: [hip_flexion_r, knee_flexion_r]
     dt: 0.001
     model:

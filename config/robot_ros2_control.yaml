@@ -21,6 +21,9 @@ exo_plant_sim:
     duration: 3600.0               # one hour of wall time, then exit 0 (Ctrl-C stops it earlier)
     min_subscribers: 0
     autostart: true
+    thread_priority: 50            # the update loop as controller_manager runs it (SCHED_FIFO 50)
+    lock_memory: true
+    gc: freeze
     start_on_reference: false      # true: wait for exo_reference and start on its first point
     initial_position: [0.0, 0.0]
     initial_velocity: [0.0, 0.0]

@@ -130,6 +130,7 @@ class ControllerNode(LifecycleNode):
         super().__init__("exo_controller")
         self.p = ros_io.declare_parameters(self, NODE_PARAMS, read_only=_READ_ONLY)
         self.dt = self.p["dt"]
+        self.dt_ns = ros_io.step_to_ns(1, self.dt)
         self.joints = list(self.p["joint_names"])
         self.realtime = not self.get_parameter("use_sim_time").value
         self.ctl = build_controller({k: self.p[k] for k in _CORE})
@@ -153,6 +154,7 @@ class ControllerNode(LifecycleNode):
         self.compute_ns = np.zeros(4096, dtype=np.int64)
         self.realtime_applied: dict[str, str] = {}
         self.deadline_misses = 0
+        self.skipped_states = 0
         self.latest_state: JointState | None = None
         self.state_sub = None
         self.listening = False
@@ -175,6 +177,7 @@ class ControllerNode(LifecycleNode):
             self.get_logger().error(f"configure failed: {exc}")
             return _FAILURE
         self.lead_ns = round(self.ctl.lead_time * 1e9)
+        self._skip_bound = max(2, int(self.p["time_jump_threshold"] / self.dt))
         self.state_map = ros_io.JointMap(self.joints, ros_io.STATE_TOPIC)
         self.signal_names = [f"{g}/{j}" for g in ("q_d", "dq_d") + tuple(self.ctl.signal_groups)
                              for j in self.joints]
@@ -356,8 +359,12 @@ class ControllerNode(LifecycleNode):
         if stamp == self.last_stamp and self.last_command is not None:
             self.pub_cmd.publish(self.last_command)
             return
-        if self.last_stamp >= 0 and not self._time_ok(stamp):
-            return
+        if self.last_stamp >= 0:
+            if not self._time_ok(stamp):
+                return
+            gap = (stamp - self.last_stamp) // self.dt_ns - 1
+            if 0 < gap < self._skip_bound:
+                self.skipped_states += gap
         t0 = time.perf_counter_ns()
         try:
             x = ros_io.joint_state_to_state(msg, self.state_map)
@@ -557,6 +564,7 @@ class ControllerNode(LifecycleNode):
         out: dict[str, object] = {"controller_type": self.ctl.name, "mode": self.mode(),
                                   "steps": self.steps, "safe_torque_steps": self.safe_steps,
                                   "deadline_misses": self.deadline_misses,
+                                  "skipped_states": self.skipped_states,
                                   "rejected": dict(self.rejected), **self.events,
                                   "limits": self.ctl.safety.count_table()}
         if self.realtime_applied:

@@ -164,13 +164,15 @@ test_node.__test__ = False  # type: ignore[attr-defined]
 @contextlib.contextmanager
 def node_in_process(factory: Callable[[], object], domain_id: int, args: Sequence[str]) -> Iterator[object]:
     """A node class of the project built in this process, in its own context whose
-    arguments are ``args`` (e.g. ``["--ros-args", "--params-file", F]``)."""
+    arguments are ``args`` (e.g. ``["--ros-args", "--params-file", F]``). The real-time
+    options are turned off: they would apply to the test runner's own thread."""
     import rclpy
     import rclpy.node
     from rclpy.context import Context
 
     context = Context()
-    rclpy.init(context=context, domain_id=domain_id, args=["test", *args])
+    in_process = ["-p", "thread_priority:=0", "-p", "lock_memory:=false", "-p", "gc:=default"]
+    rclpy.init(context=context, domain_id=domain_id, args=["test", *args, *in_process])
     original = rclpy.node.Node.__init__
 
     def in_context(self, name, **kw):

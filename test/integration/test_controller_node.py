@@ -130,3 +130,14 @@ def test_a_big_forward_jump_is_a_time_reset(controller):
     node.on_state(state(gait, 5.0, EPOCH_NS + 5_000_000_000))
     assert node.events["time_resets"] == resets + 1
     assert np.any(sent[-1][1] != 0)
+
+
+def test_states_skipped_between_answers_are_counted_from_the_stamps(controller):
+    """Real time takes the newest state only: the states it never saw show as gaps in the
+    stamps (3 missing here), reported as ``skipped_states``; a time reset is not a gap."""
+    node, sent, _, gait = controller
+    for k in (0, 1, 2, 5, 6, 8):
+        node.on_state(state(gait, k * 1e-3, EPOCH_NS + k * T_NS))
+    assert node.stats()["skipped_states"] == 3
+    node.on_state(state(gait, 5.0, EPOCH_NS + 5_000_000_000))
+    assert node.stats()["skipped_states"] == 3 and node.events["time_resets"] == 1

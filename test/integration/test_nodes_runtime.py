@@ -1,6 +1,7 @@
 """Run-time parameter changes on the running controller, and the real-time mode."""
 from __future__ import annotations
 
+import os
 import re
 import sys
 import time
@@ -13,7 +14,7 @@ from sensor_msgs.msg import JointState
 from exo_afoftsmc import ros_io
 from exo_afoftsmc.config_files import config_dir
 from helpers import (call_service, read_bag, read_log, ros_env, run_experiment, running, stamps, stop,
-                     test_node)
+                     test_node, wait_for_line)
 
 JOINTS = ["hip_flexion_r", "knee_flexion_r"]
 T_NS = 1_000_000
@@ -128,3 +129,23 @@ def test_realtime_mode_applies_a_command_from_the_tick_after_its_state(tmp_path,
     # How often the answer came in time for the next tick depends on the machine (BENCHMARKS.md).
     in_time = sum(answered.get(u) == k - 2 for k, u in applied.items())
     assert in_time > 0.2 * len(applied), (in_time, len(applied))
+
+
+def test_controller_applies_its_real_time_options_to_the_loop_thread(tmp_path, ros_domain):
+    """thread_priority / lock_memory / cpu_affinity / gc as parameters: read back from the
+    kernel for the node's main thread (the one that spins), bounded in time (the node idles
+    waiting for a reference, blocked, not busy)."""
+    cpu = min(os.sched_getaffinity(0))
+    with running(node_cmd("exo_afoftsmc.controller_node", "--params-file", str(config_dir() / "csmc.yaml"),
+                          "-p", "thread_priority:=10", "-p", "lock_memory:=true",
+                          "-p", f"cpu_affinity:='{cpu}'", "-p", "gc:=freeze"),
+                 ros_env(ros_domain), tmp_path / "ctl.log") as ctl:
+        wait_for_line(tmp_path / "ctl.log", "controller configured", timeout=60)
+        assert os.sched_getscheduler(ctl.pid) == os.SCHED_FIFO
+        assert os.sched_getparam(ctl.pid).sched_priority == 10
+        assert os.sched_getaffinity(ctl.pid) == {cpu}
+        status = open(f"/proc/{ctl.pid}/status").read()
+        assert int(re.search(r"VmLck:\s+(\d+)", status).group(1)) > 10_000
+        stop(ctl)
+    log = read_log(tmp_path / "ctl.log")
+    assert "real-time options: {'thread_priority': 'SCHED_FIFO 10'" in log and "frozen (" in log
