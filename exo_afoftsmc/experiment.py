@@ -166,8 +166,8 @@ class Runner:
         if plant.popen.returncode != 0:
             raise ExperimentError(f"plant exited with code {plant.popen.returncode}:\n{plant.tail()}")
         self.check_alive(except_role="plant")
-        for role in ("controller", "reference", "recorder"):
-            self.stop_role(role)
+        self.stop_roles("controller", "reference")     # together; the recorder last, so that
+        self.stop_roles("recorder")                    # it has the final zero torque
 
     def follow(self, plant: Proc) -> None:
         last = ""
@@ -183,22 +183,26 @@ class Runner:
         if self.show_progress and last:
             sys.stderr.write("\n")
 
-    def stop_role(self, role: str) -> None:
-        for p in self.procs:
-            if p.role == role:
-                _stop(p)
-                if p.popen.returncode not in (0, -signal.SIGINT):
-                    raise ExperimentError(f"{role} exited with code {p.popen.returncode} when stopped:\n{p.tail()}")
+    def stop_roles(self, *roles: str) -> None:
+        procs = [p for p in self.procs if p.role in roles]
+        for p in procs:
+            if p.popen.poll() is None:
+                p.popen.send_signal(signal.SIGINT)
+        for p in procs:
+            _stop(p, signalled=True)
+            if p.popen.returncode not in (0, -signal.SIGINT):
+                raise ExperimentError(f"{p.role} exited with code {p.popen.returncode} when stopped:\n{p.tail()}")
 
     def cleanup(self) -> None:
         for p in reversed(self.procs):
             _stop(p)
 
 
-def _stop(p: Proc) -> None:
+def _stop(p: Proc, signalled: bool = False) -> None:
     if p.popen.poll() is not None:
         return
-    p.popen.send_signal(signal.SIGINT)
+    if not signalled:
+        p.popen.send_signal(signal.SIGINT)
     try:
         p.popen.wait(timeout=STOP_TIMEOUT_S)
     except subprocess.TimeoutExpired:
@@ -215,6 +219,20 @@ def write_run_info(spec: RunSpec) -> None:
 
 # Variables that would let an --isolated run's nodes reach other hosts.
 _OFF_HOST_DISCOVERY = ("ROS_STATIC_PEERS", "ROS_DISCOVERY_SERVER")
+#: Fast DDS reads its XML profiles from the first of these (2.x: FASTRTPS_, 3.x: FASTDDS_).
+PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+FASTDDS_PROFILES = "fastdds_profiles.xml"
+
+
+def with_fastdds_profiles(env: dict[str, str]) -> dict[str, str]:
+    """``env`` with config/fastdds_profiles.xml as Fast DDS's default profiles (fast
+    heartbeats and announcements: acknowledgements in 50 ms, not up to 3 s), unless the user
+    has profiles of their own."""
+    profiles = config_dir() / FASTDDS_PROFILES
+    if profiles.is_file() and not any(env.get(name) for name in PROFILE_VARIABLES):
+        for name in PROFILE_VARIABLES:
+            env[name] = str(profiles)
+    return env
 
 
 def ros_environment(domain_id: int | None, run_id: str, isolated: bool = False) -> dict[str, str]:
@@ -236,7 +254,7 @@ def ros_environment(domain_id: int | None, run_id: str, isolated: bool = False) 
     env["RCUTILS_COLORIZED_OUTPUT"] = "0"
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(domain_id)
-    return env
+    return with_fastdds_profiles(env)
 
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:

@@ -20,6 +20,8 @@ from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
+from exo_afoftsmc.experiment import with_fastdds_profiles
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DOMAIN_RANGE = (100, 199)
 STARTUP_TIMEOUT_S = 60.0
@@ -48,7 +50,7 @@ def ros_env(domain_id: int, **extra: str) -> dict[str, str]:
         PYTHONPATH=os.pathsep.join(p for p in (str(REPO_ROOT), env.get("PYTHONPATH")) if p),
     )
     env.update(extra)
-    return env
+    return with_fastdds_profiles(env)
 
 
 class Crosstalk(AssertionError):

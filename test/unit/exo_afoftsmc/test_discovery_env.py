@@ -110,3 +110,23 @@ def test_controller_check_stays_on_this_host_whatever_the_user_set(user_env, tmp
     proc = replay.ControllerProcess(setup, 17)
     proc.stop()
     assert seen[RANGE] == "LOCALHOST" and seen["ROS_DOMAIN_ID"] == "17"
+
+
+def test_the_nodes_get_the_shipped_fastdds_profiles_unless_the_user_has_some(user_env):
+    import xml.etree.ElementTree as ET
+
+    for name in experiment.PROFILE_VARIABLES:
+        user_env.delenv(name, raising=False)
+    env = experiment.ros_environment(None, "run")
+    path = Path(env["FASTRTPS_DEFAULT_PROFILES_FILE"])
+    assert env["FASTDDS_DEFAULT_PROFILES_FILE"] == str(path) and path.is_file()
+    ns = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    root = ET.parse(path).getroot()
+    writer = root.find("f:profiles/f:data_writer[@is_default_profile='true']", ns)
+    period = writer.find("f:times/f:heartbeatPeriod", ns)
+    assert (period.findtext("f:sec", namespaces=ns), period.findtext("f:nanosec", namespaces=ns)) \
+        == ("0", "50000000")
+    user_env.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", "/etc/my_profiles.xml")
+    env = experiment.ros_environment(None, "run")
+    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == "/etc/my_profiles.xml"
+    assert "FASTDDS_DEFAULT_PROFILES_FILE" not in env
