@@ -25,6 +25,7 @@ exo_plant_sim:
     initial_offset: [0.0, 0.0]
     time_mode: lockstep            # lockstep (simulated time) | realtime | ros2_control (see robot_ros2_control.yaml)
     min_subscribers: 1             # start once /joint_states has this many subscribers
+    clock_period: 0.01             # /clock every 10 ms of simulated time (0 = every step)
     clock_subscribers: 0           # ... and /clock this many
     autostart: true
     resend_period: 1.0

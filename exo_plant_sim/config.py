@@ -78,6 +78,10 @@ PLANT_NODE_PARAMS = PLANT_PARAMS + [
               "ros2_control robot: controller_manager + joint_state_broadcaster + "
               "JointGroupEffortController on the wall clock)", choices=TIME_MODES),
     ParamSpec("min_subscribers", 1, "start once /joint_states has this many subscribers", 0, 1000),
+    ParamSpec("clock_period", 0.01,
+              "lockstep and realtime: simulated time between /clock messages [s], a multiple of "
+              "dt (0 = every step); the suite's sim-time nodes need none finer: the controller's "
+              "time is the state stamps, the reference publishes samples at 100 Hz", 0.0, 10.0),
     ParamSpec("clock_subscribers", 0,
               "... and /clock this many (recorder and sim-time nodes); ros2_control: ignored",
               0, 1000),

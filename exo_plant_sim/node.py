@@ -1,8 +1,8 @@
 """``exo_plant_sim``: the simulated 2-DOF leg as a ROS 2 node.
 
-Lockstep (default): the plant owns time. It publishes ``/clock`` = kT and state k on
-``/joint_states``, waits for the effort command stamped kT, applies it over one period and
-publishes k+1. Real time: it steps on a 1 kHz wall timer, and at each tick takes the newest
+Lockstep (default): the plant owns time. It publishes state k on ``/joint_states`` (and
+``/clock`` = kT every ``clock_period``, 10 ms by default), waits for the effort command stamped
+kT, applies it over one period and publishes k+1. Real time: it steps on a 1 kHz wall timer, and at each tick takes the newest
 command for the next period (zero-order hold; a command answering state k acts from tick k+1
 on: the one-sample delay of hardware), counting missed periods and state→command latency. ros2_control: it behaves on the
 wire like a ros2_control robot (controller_manager with joint_state_broadcaster and
@@ -55,6 +55,7 @@ class PlantSimNode(Node):
         self.realtime_options = realtime_config(p)
         self.dt = p["dt"]
         self.dt_ns = ros_io.step_to_ns(1, self.dt)
+        self._clock_every = max(1, round(p["clock_period"] / self.dt))
         self.steps = int(round(p["duration"] / self.dt))
         self._progress_every = max(1, int(round(1.0 / self.dt)))
         self.joints = list(p["joint_names"])
@@ -181,8 +182,8 @@ class PlantSimNode(Node):
 
     # ------------------------------------------------------------ stepping
     def publish_state(self) -> None:
-        stamp = self.k * self.dt_ns
-        self.pub_clock.publish(Clock(clock=ros_io.ns_to_stamp(stamp)))
+        if self.k % self._clock_every == 0:
+            self.pub_clock.publish(Clock(clock=ros_io.ns_to_stamp(self.k * self.dt_ns)))
         self.pub_state.publish(self._state_msg())
         self._publish_wall_ns = time.monotonic_ns()
         self._last_publish_wall = time.monotonic()

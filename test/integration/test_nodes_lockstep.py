@@ -43,7 +43,8 @@ def test_one_state_and_one_command_per_step_with_consecutive_stamps(ros_run):
     # recorder here: only the final zero torque goes out on it.
     group = [list(m.data) for _, m in bag["/effort_controller/commands"]]
     assert group == [[0.0, 0.0]] * FINAL_SENDS
-    assert len(bag["/clock"]) == steps
+    clock = np.array([m.clock.sec * 10**9 + m.clock.nanosec for _, m in bag["/clock"]])
+    np.testing.assert_array_equal(clock, np.arange(0, steps, 10) * T_NS)   # clock_period 10 ms
     assert list(bag["/joint_states"][0][1].name) == JOINTS
 
 

@@ -53,7 +53,7 @@ def test_lockstep_one_state_and_one_command_per_step(runs, controller):
         st = stamps(msgs)
         assert len(st) == STEPS, topic
         np.testing.assert_array_equal(st, np.arange(STEPS) * T_NS, err_msg=topic)
-    assert len(bag["/clock"]) == STEPS
+    assert len(bag["/clock"]) == len(range(0, STEPS, 10))          # clock_period 10 ms
     assert list(bag["/joint_states"][0][1].name) == JOINTS
 
 
