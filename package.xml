@@ -24,15 +24,20 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!--
-    Also needed at run time, but pip-only: the Python packages `mcap` and `rosbags` (bag writing
-    and reading without rosbag2). rosdistro's rosdep/python.yaml has no key for either (no
-    python3-mcap, python3-rosbags or *-pip key), so they are not listed here: rosdep would reject
-    an unknown key. Install them with `pip install mcap rosbags` (setup.py's install_requires
-    does it for pip installs), or add a local rosdep rule with a pip entry for each.
+    The bag libraries are pip packages; rosdistro's rosdep/python.yaml has pip keys for them:
+    python3-rosbags-pip (rosbags) and mcap-ros2-support, which installs `mcap` (what bag_io.py
+    imports) as its dependency. bag_io.py also imports `lz4` and `zstandard`: rosdep has no key
+    for either Python module (its `lz4` key is the C library), and both come with mcap (and lz4
+    with rosbags). setup.py's install_requires lists all of them for pip installs.
   -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>mcap-ros2-support</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-timeout</test_depend>
+  <!-- pytest-rerunfailures (the `flaky` marker) has no rosdep key: setup.py's `test` extra. -->
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-colcon-common-extensions</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

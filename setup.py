@@ -11,7 +11,7 @@ The same file serves three installers:
   marker and ``share/exo_afoftsmc/package.xml``: with ``AMENT_PREFIX_PATH`` set to the venv, the
   venv is an ament prefix holding this package.
 """
-from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
 from setuptools.dist import Distribution
@@ -46,6 +46,17 @@ ROS_WHEELS = [
 
 
 
+def config_data_files():
+    """Every file under config/ (the node YAMLs and the cases in config/cases/), to
+    share/exo_afoftsmc/config/ with the same sub-directories: the tools find them there in an
+    installed copy (exo_afoftsmc/config_files.py), so none may be left out."""
+    by_dir = {}
+    for path in sorted(Path('config').rglob('*')):
+        if path.is_file():
+            by_dir.setdefault(path.parent.as_posix(), []).append(path.as_posix())
+    return [(f'share/{PACKAGE_NAME}/{folder}', files) for folder, files in by_dir.items()]
+
+
 class _Distribution(Distribution):
     """Lets `pip install -e .` install data_files too, as snapshots (like `pip install .`).
 
@@ -74,25 +85,32 @@ setup(
     packages=find_packages(
         include=['exo_afoftsmc', 'exo_afoftsmc.*', 'exo_plant_sim', 'exo_plant_sim.*',
                  'exo_reference', 'exo_reference.*']),
-    package_data={'exo_reference': ['data/*.csv', 'data/*.mot', 'data/*.md'],
-                  'exo_plant_sim': ['data/*.osim', 'data/*.md']},
+    # Every file in the packages' data/ folders (gait trials, the OpenSim model, their credits).
+    package_data={'exo_reference': ['data/*'], 'exo_plant_sim': ['data/*']},
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE_NAME}']),
         (f'share/{PACKAGE_NAME}', ['package.xml']),
-        (f'share/{PACKAGE_NAME}/config', sorted(glob('config/*.yaml'))),
+        *config_data_files(),
         (f'lib/{PACKAGE_NAME}', [f'scripts/{name}' for name in CONSOLE_SCRIPTS]),
     ],
+    # Every distribution the code imports (test_packaging.py checks the imports against this
+    # list and package.xml); lz4 and zstandard are imported by bag_io.py directly.
     install_requires=[
         'numpy',
         'pyyaml',
         'mcap',
         'rosbags',
+        'lz4',
+        'zstandard',
         'matplotlib',
         *ROS_WHEELS,
     ],
     extras_require={
-        # colcon is here because test/integration/test_packaging.py builds the tree with it.
-        'test': ['pytest', 'hypothesis', 'pytest-timeout', 'colcon-common-extensions'],
+        # colcon is here because test/integration/test_packaging.py builds the tree with it;
+        # pytest-rerunfailures serves the `flaky` marker of test_record.py; mcap-bag-parser
+        # brings rosx_introspection, PlotJuggler's message parser (test_plotjuggler_parser.py).
+        'test': ['pytest', 'hypothesis', 'pytest-timeout', 'pytest-rerunfailures',
+                 'colcon-common-extensions', 'mcap-bag-parser'],
         # The OpenSim plant backend (plant parameter model: opensim, case `opensim`); its
         # Python API is a self-contained cp311 wheel, no system libraries needed.
         'opensim': ['opensim==4.6'],

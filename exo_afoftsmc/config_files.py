@@ -1,6 +1,8 @@
 """Finding and reading the project's YAML parameter files (the same files the nodes take)."""
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -13,16 +15,45 @@ PACKAGE = "exo_afoftsmc"
 CASES = ("nominal", "mismatch", "mismatch_offset")
 
 
+def _is_source_tree(root: Path) -> bool:
+    """True for this project's work tree (a checkout, or what an editable or symlink install
+    points into): its ``package.xml`` names the package and ``config/`` is beside it."""
+    manifest = root / "package.xml"
+    return ((root / "config").is_dir() and manifest.is_file()
+            and f"<name>{PACKAGE}</name>" in manifest.read_text(errors="replace"))
+
+
+def _install_prefixes() -> list[Path]:
+    """Prefixes an installed copy may live in, most specific first: the one this module was
+    installed into (``<prefix>/lib/pythonX.Y/site-packages/exo_afoftsmc``: pip, pip --user,
+    colcon, Debian's ``lib/python3/dist-packages``), the running interpreter's (a venv), then
+    every ament prefix on ``AMENT_PREFIX_PATH`` that holds the package."""
+    site_dir = Path(__file__).resolve().parent.parent
+    found = [site_dir.parents[2]] if len(site_dir.parents) > 2 else []
+    found += [Path(sys.prefix)]
+    marker = Path("share", "ament_index", "resource_index", "packages", PACKAGE)
+    for entry in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        if entry and (Path(entry) / marker).is_file():
+            found.append(Path(entry))
+    return list(dict.fromkeys(found))
+
+
 def config_dir() -> Path:
-    """The installed ``share/exo_afoftsmc/config`` or, in a source tree, ``<repo>/config``."""
-    source = Path(__file__).resolve().parent.parent / "config"
-    if source.is_dir():
-        return source
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory(PACKAGE)) / "config"
-    except Exception as exc:  # noqa: BLE001 - any lookup failure means "not installed"
-        raise InputError("config", f"cannot find the {PACKAGE} config directory ({exc})") from exc
+    """The directory of the parameter files: ``<repo>/config`` when this module runs from the
+    work tree (a checkout, ``pip install -e``, ``colcon build --symlink-install``: the files
+    being edited), else the installed ``<prefix>/share/exo_afoftsmc/config`` (``pip install .``,
+    ``colcon build``), found from where this module is installed without any environment."""
+    root = Path(__file__).resolve().parent.parent
+    if _is_source_tree(root):
+        return root / "config"
+    tried = []
+    for prefix in _install_prefixes():
+        candidate = prefix / "share" / PACKAGE / "config"
+        if (candidate / "cases").is_dir():
+            return candidate
+        tried.append(str(candidate))
+    raise InputError("config", f"cannot find the {PACKAGE} config directory (looked in the work "
+                     f"tree {root} and in {', '.join(tried)}); reinstall the package")
 
 
 def read_yaml(path: str | Path) -> dict[str, Any]:

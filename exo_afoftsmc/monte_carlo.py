@@ -34,7 +34,8 @@ d-period actuation delay, shifted by d steps (up to the start: the sensor repeat
 reading, the robot applies zero torque until the first command arrives).
 
 Each run ends in exactly one status: ``diverged`` (a non-finite state or torque, a joint at a
-hard stop, a position error above :data:`DIVERGENCE_ERROR`, or a loop that raised), else
+hard stop, a position error above :data:`DIVERGENCE_ERROR`, or a plant that raised
+:class:`~exo_afoftsmc.errors.SimulationError`; any other exception stops the study), else
 ``saturated`` (the actuator or the controller's torque limit clipped the command at least once),
 else ``ok``. Nothing is dropped: every run is in ``runs.csv`` and in every distribution, a
 diverged run with its metrics where they are finite and +inf where they are not.
@@ -72,7 +73,7 @@ import numpy as np
 
 from exo_afoftsmc.closed_loop import RunResult, run
 from exo_afoftsmc.config_files import CASES
-from exo_afoftsmc.errors import ExoError
+from exo_afoftsmc.errors import ExoError, SimulationError
 from exo_afoftsmc.metrics import joint_metrics
 from exo_afoftsmc.offline import parse_override
 from exo_afoftsmc.scenario import load_scenario
@@ -410,9 +411,9 @@ def run_one(controller: str, params: Mapping[str, Mapping[str, Any]], duration: 
         warnings.simplefilter("ignore", RuntimeWarning)
         try:
             result = run(gait, law, plant, steps, sensor=sensor)
-        except (ExoError, ArithmeticError, ValueError) as exc:
-            # a state that blew up: the plant's scalar dynamics raise "math domain error"
-            # (ValueError) or OverflowError, a singular model LinAlgError (a ValueError)
+        except SimulationError as exc:
+            # the plant left the floats (it turns its dynamics' math errors into this); any
+            # other exception is a fault of the code or the set-up, never a diverged run
             reason = f"loop stopped: {type(exc).__name__}: {exc}".replace("\n", " ")[:200]
         if result is not None:
             row.update(_metric_columns(result))

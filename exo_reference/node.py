@@ -45,6 +45,8 @@ class ReferenceNode(Node):
         self.get_logger().info(
             f"reference: period {self.gait.period:.4f} s, fit rms {self.gait.fit_rms.round(5).tolist()} rad, "
             + ("whole trajectory" if p["window"] == 0 else f"rolling windows of {p['window']} s"))
+        for line in self.gait.conventions:
+            self.get_logger().info(f"gait {p['gait.source']}: {line}")
 
     def gait_time(self) -> float:
         """Seconds since the gait started."""

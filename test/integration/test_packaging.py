@@ -2,14 +2,19 @@
 
 * colcon (a real ROS 2 workspace) builds it into the standard ament layout;
 * `pip install .` and `pip install -e .` (the project venv) make the venv an ament prefix;
-* package.xml, setup.py and setup.cfg agree and declare what the code needs;
-* every console script names a module of the tree that defines `main`.
+* package.xml, setup.py and setup.cfg agree and declare every distribution the code imports;
+* every console script names a module of the tree that defines `main`;
+* every file the tools read (config/, config/cases/, the packages' data/) is installed, and the
+  tools run from a non-editable pip install and from colcon builds (copy and symlink), started
+  from a directory outside the source tree, with no AMENT_PREFIX_PATH or PYTHONPATH of ours.
 
 The colcon and pip builds run on the real tree (pip on a copy of it, so that its in-tree build
 directories stay out of the work tree) into temporary directories that are removed afterwards.
 """
 import ast
 import configparser
+import contextlib
+import csv
 import importlib.util
 import json
 import os
@@ -45,14 +50,34 @@ EXEC_DEPENDS = {
     'rclpy', 'sensor_msgs', 'std_msgs', 'trajectory_msgs', 'rosgraph_msgs', 'diagnostic_msgs',
     'std_srvs', 'builtin_interfaces', 'rcl_interfaces',
     'python3-numpy', 'python3-yaml', 'python3-matplotlib',
+    'python3-rosbags-pip', 'mcap-ros2-support',
 }
-TEST_DEPENDS = {'python3-pytest', 'python3-hypothesis'}
+TEST_DEPENDS = {'python3-pytest', 'python3-pytest-timeout', 'python3-hypothesis',
+                'python3-colcon-common-extensions'}
 INSTALL_REQUIRES = {
-    'numpy', 'pyyaml', 'mcap', 'rosbags', 'matplotlib',
+    'numpy', 'pyyaml', 'mcap', 'rosbags', 'lz4', 'zstandard', 'matplotlib',
     'ros-jazzy-rclpy', 'ros-jazzy-common-interfaces',
 }
-TEST_EXTRA = {'pytest', 'hypothesis', 'colcon-common-extensions'}
-REFERENCE_DATA_PATTERNS = ('*.csv', '*.mot', '*.md')
+TEST_EXTRA = {'pytest', 'hypothesis', 'pytest-timeout', 'pytest-rerunfailures',
+              'colcon-common-extensions', 'mcap-bag-parser'}
+# Each top-level module the packages import from outside the tree and the standard library,
+# with its rosdep key in package.xml (rosdistro rosdep/python.yaml; ROS packages by name).
+# None: rosdep has no key for that Python module; it comes with the keyed one named after it.
+# A new import fails test_every_import_is_declared until it is declared here and in setup.py.
+IMPORT_KEYS = {
+    'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'matplotlib': 'python3-matplotlib',
+    'rosbags': 'python3-rosbags-pip', 'mcap': 'mcap-ros2-support',
+    'lz4': None,            # with mcap (mcap-ros2-support) and rosbags
+    'zstandard': None,      # with mcap (mcap-ros2-support)
+    'rclpy': 'rclpy', 'builtin_interfaces': 'builtin_interfaces',
+    'rcl_interfaces': 'rcl_interfaces', 'rosgraph_msgs': 'rosgraph_msgs', 'std_msgs': 'std_msgs',
+    'std_srvs': 'std_srvs', 'sensor_msgs': 'sensor_msgs', 'trajectory_msgs': 'trajectory_msgs',
+    'diagnostic_msgs': 'diagnostic_msgs',
+    'opensim': None,        # the `opensim` extra of setup.py (a PyPI wheel, no rosdep key)
+}
+OPTIONAL_EXTRAS = {'opensim': 'opensim'}
+SOURCE_PACKAGES = ('exo_afoftsmc', 'exo_plant_sim', 'exo_reference')
+DATA_PACKAGES = ('exo_reference', 'exo_plant_sim')
 # Top-level entries of the work tree that are not sources (outputs, caches, the venv).
 NOT_SOURCES = {'.git', '.venv', 'build', 'install', 'log', 'bags', 'out', '.pytest_cache'}
 
@@ -213,6 +238,71 @@ def test_package_xml(metadata):
     assert len(everything) == len(set(everything)), 'a dependency is listed twice'
 
 
+def _imported_modules():
+    """Top-level names of the absolute imports in the packages' sources, outside the standard
+    library and the tree itself (function-level and optional imports included)."""
+    found = set()
+    for package in SOURCE_PACKAGES:
+        for path in sorted((REPO / package).rglob('*.py')):
+            for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+                if isinstance(node, ast.Import):
+                    found.update(alias.name.split('.')[0] for alias in node.names)
+                elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                    found.add(node.module.split('.')[0])
+    return found - set(sys.stdlib_module_names) - set(SOURCE_PACKAGES) - {'__future__'}
+
+
+def _requirement_closure(requirements):
+    """Normalized names of the installed distributions `pip install` of `requirements` brings."""
+    from importlib.metadata import PackageNotFoundError, requires
+    from packaging.requirements import Requirement
+    seen, todo = set(), [Requirement(r) for r in requirements]
+    while todo:
+        req = todo.pop()
+        name = _requirement_name(req.name)
+        if name in seen:
+            continue
+        seen.add(name)
+        try:
+            deps = requires(req.name) or []
+        except PackageNotFoundError:
+            continue
+        for dep in map(Requirement, deps):
+            if dep.marker is None or any(dep.marker.evaluate({'extra': extra})
+                                         for extra in req.extras | {''}):
+                todo.append(dep)
+    return seen
+
+
+def test_every_import_is_declared(metadata):
+    """Each distribution the code imports is declared: in setup.py (install_requires, directly,
+    or through the ROS wheels for ROS packages; the opensim extra for opensim) and, where
+    rosdep has a key, in package.xml."""
+    from importlib.metadata import packages_distributions
+    imported = _imported_modules()
+    assert imported == set(IMPORT_KEYS), (
+        f'imports not in IMPORT_KEYS: {sorted(imported - set(IMPORT_KEYS))}; '
+        f'no longer imported: {sorted(set(IMPORT_KEYS) - imported)}')
+    root = ET.parse(REPO / 'package.xml').getroot()
+    xml_keys = {e.text for tag in ('depend', 'exec_depend') for e in root.findall(tag)}
+    missing_keys = {m: k for m, k in IMPORT_KEYS.items() if k is not None and k not in xml_keys}
+    assert not missing_keys, f'package.xml lacks the rosdep keys {missing_keys}'
+    base = metadata['requires']['']
+    direct = {_requirement_name(r) for r in base}
+    closure = _requirement_closure(base)
+    owners = packages_distributions()
+    for module in sorted(imported):
+        dists = {_requirement_name(d) for d in owners.get(module, [])}
+        assert dists, f'{module} is imported but not installed in the test venv'
+        if module in OPTIONAL_EXTRAS:
+            extra = {_requirement_name(r) for r in metadata['requires'].get(OPTIONAL_EXTRAS[module], [])}
+            assert dists & extra, f'{module} ({dists}) is not in the {OPTIONAL_EXTRAS[module]} extra'
+        elif any(d.startswith('ros-') for d in dists):
+            assert dists & closure, f'{module} ({dists}) does not come with {sorted(direct)}'
+        else:
+            assert dists & direct, f'{module} ({dists}) is imported but not in install_requires'
+
+
 # --- every console script names a module of the tree that defines main ------------------------
 
 def _defines(tree, name):
@@ -245,17 +335,29 @@ def test_console_script_module_exists_and_defines_main(script, monkeypatch):
 
 # --- the installed layout ------------------------------------------------------------------------
 
+def _files_under(directory):
+    return sorted(str(p.relative_to(directory)) for p in Path(directory).rglob('*')
+                  if p.is_file() and '__pycache__' not in p.parts)
+
+
+def _assert_same_files(installed, source):
+    """installed/ holds exactly the files of source/ (sub-directories included), same bytes."""
+    wanted = _files_under(source)
+    assert wanted, f'{source} is empty'
+    assert _files_under(installed) == wanted, f'{installed} differs from {source}'
+    for name in wanted:
+        assert (Path(installed) / name).read_bytes() == (Path(source) / name).read_bytes(), name
+
+
 def _assert_ament_prefix(prefix, scripts):
-    """prefix holds the ament index marker, package.xml, the config and lib/<pkg>/<exe>."""
+    """prefix holds the ament index marker, package.xml, all of config/ (config/cases/ too)
+    and lib/<pkg>/<exe>."""
     marker = prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / PACKAGE
     assert marker.is_file(), f'no ament index marker {marker}'
     share = prefix / 'share' / PACKAGE
     assert (share / 'package.xml').read_bytes() == (REPO / 'package.xml').read_bytes()
-    configs = sorted((REPO / 'config').glob('*.yaml'))
-    assert configs, 'config/ has no *.yaml to install'
-    assert sorted(p.name for p in (share / 'config').glob('*.yaml')) == [p.name for p in configs]
-    for config in configs:
-        assert (share / 'config' / config.name).read_bytes() == config.read_bytes()
+    assert (REPO / 'config' / 'cases').is_dir()
+    _assert_same_files(share / 'config', REPO / 'config')
     for name in scripts:
         exe = prefix / 'lib' / PACKAGE / name
         assert exe.is_file(), f'missing executable {exe}'
@@ -263,14 +365,10 @@ def _assert_ament_prefix(prefix, scripts):
         assert exe.read_text().startswith('#!'), f'{exe} has no shebang'
 
 
-def _assert_reference_data(site):
-    """The data files of exo_reference are installed as package data."""
-    source = REPO / 'exo_reference' / 'data'
-    wanted = sorted({p.name for pattern in REFERENCE_DATA_PATTERNS for p in source.glob(pattern)})
-    installed = site / 'exo_reference' / 'data'
-    assert sorted(p.name for p in installed.glob('*')) == wanted
-    for name in wanted:
-        assert (installed / name).read_bytes() == (source / name).read_bytes()
+def _assert_package_data(site):
+    """Every file of the packages' data/ folders is installed as package data."""
+    for package in DATA_PACKAGES:
+        _assert_same_files(site / package / 'data', REPO / package / 'data')
 
 
 def _ament_prefix_of_package(prefix):
@@ -292,9 +390,10 @@ def _build_outputs_in_tree():
             if p.name in {'build', 'install', 'log'} or p.name.endswith('.egg-info')}
 
 
-@pytest.fixture(scope='module')
-def colcon_install():
-    """`colcon build` of the work tree (copying install, no symlinks) into a temp dir."""
+@contextlib.contextmanager
+def _colcon_build(mode):
+    """`colcon build` of the work tree into a temp dir: copying (the default) or with
+    `--symlink-install` (the installed modules and files link back into the tree)."""
     colcon = _tool('colcon')
     before = _build_outputs_in_tree()
     with tempfile.TemporaryDirectory(prefix='exo_colcon_') as tmp:
@@ -302,12 +401,60 @@ def colcon_install():
         env = dict(os.environ, COLCON_HOME=str(tmp / 'colcon_home'))  # no user defaults
         listed = _run([colcon, '--log-base', tmp / 'log', 'list', '--names-only',
                        '--base-paths', REPO], cwd=tmp, env=env, timeout=120)
-        _run([colcon, '--log-base', tmp / 'log', 'build', '--base-paths', REPO,
+        symlink = ['--symlink-install'] if mode == 'symlink' else []
+        _run([colcon, '--log-base', tmp / 'log', 'build', '--base-paths', REPO, *symlink,
               '--build-base', tmp / 'build', '--install-base', tmp / 'install'],
              cwd=tmp, env=env, timeout=300)
         created = _build_outputs_in_tree() - before
-        yield {'prefix': tmp / 'install' / PACKAGE, 'listed': listed.stdout.split(),
-               'created_in_tree': created}
+        yield {'prefix': tmp / 'install' / PACKAGE, 'install': tmp / 'install',
+               'listed': listed.stdout.split(), 'created_in_tree': created,
+               'symlink': bool(symlink)}
+
+
+@contextlib.contextmanager
+def _pip_install(mode):
+    """A fresh venv with the package pip-installed from a copy of the tree.
+
+    regular: `pip install .` with its dependencies from the package index, as a user does,
+    then the copy is deleted (nothing can fall back to it); editable: `pip install -e .
+    --no-deps` (the layout only: the project venv itself is such an install)."""
+    with tempfile.TemporaryDirectory(prefix='exo_pip_') as tmp:
+        tmp = Path(tmp)
+        source = tmp / 'source'
+        shutil.copytree(REPO, source, symlinks=True, ignore=_sources_only)
+        venv = tmp / 'venv'
+        _run([sys.executable, '-m', 'venv', '--without-pip', venv], timeout=120)
+        editable = mode == 'editable'
+        how = ['--no-deps', '-e'] if editable else []
+        _run([sys.executable, '-m', 'pip', '--python', venv / 'bin' / 'python', 'install',
+              '--disable-pip-version-check', '--no-input', '--progress-bar', 'off', *how, source],
+             timeout=600)
+        if not editable:
+            shutil.rmtree(source)
+        yield {'venv': venv, 'editable': editable}
+
+
+@pytest.fixture(scope='module')
+def builds():
+    """The installs, each made once per module when a test first asks for it."""
+    made = {}
+    with contextlib.ExitStack() as stack:
+        def get(kind, mode):
+            if (kind, mode) not in made:
+                maker = _colcon_build if kind == 'colcon' else _pip_install
+                made[kind, mode] = stack.enter_context(maker(mode))
+            return made[kind, mode]
+        yield get
+
+
+@pytest.fixture(scope='module', params=['copy', 'symlink'])
+def colcon_install(request, builds):
+    return builds('colcon', request.param)
+
+
+@pytest.fixture(scope='module', params=['regular', 'editable'])
+def pip_venv(request, builds):
+    return builds('pip', request.param)
 
 
 def test_colcon_finds_only_this_package(colcon_install):
@@ -322,24 +469,9 @@ def test_colcon_build_leaves_the_source_tree_alone(colcon_install):
 def test_colcon_install_layout(colcon_install, metadata):
     prefix = colcon_install['prefix']
     _assert_ament_prefix(prefix, metadata['console_scripts'])
-    _assert_reference_data(prefix / SITE)
+    if not colcon_install['symlink']:         # symlink: the packages stay in the tree
+        _assert_package_data(prefix / SITE)
     assert _ament_prefix_of_package(prefix) == prefix
-
-
-@pytest.fixture(scope='module', params=['regular', 'editable'])
-def pip_venv(request):
-    """A fresh venv with the package pip-installed (`pip install [-e] .`, no dependencies)."""
-    with tempfile.TemporaryDirectory(prefix='exo_pip_') as tmp:
-        tmp = Path(tmp)
-        source = tmp / 'source'
-        shutil.copytree(REPO, source, symlinks=True, ignore=_sources_only)
-        venv = tmp / 'venv'
-        _run([sys.executable, '-m', 'venv', '--without-pip', venv], timeout=120)
-        editable = ['-e'] if request.param == 'editable' else []
-        _run([sys.executable, '-m', 'pip', '--python', venv / 'bin' / 'python', 'install',
-              '--no-deps', '--disable-pip-version-check', '--no-input', *editable, source],
-             timeout=300)
-        yield {'venv': venv, 'editable': bool(editable)}
 
 
 def test_pip_install_makes_the_venv_an_ament_prefix(pip_venv, metadata):
@@ -350,7 +482,7 @@ def test_pip_install_makes_the_venv_an_ament_prefix(pip_venv, metadata):
         assert (venv / 'lib' / PACKAGE / name).read_bytes() == LAUNCHER.read_bytes()
         assert os.access(venv / 'bin' / name, os.X_OK), f'pip installed no bin/{name}'
     if not pip_venv['editable']:
-        _assert_reference_data(venv / SITE)
+        _assert_package_data(venv / SITE)
 
 
 def test_pip_install_metadata_serves_the_launchers(pip_venv, metadata):
@@ -363,3 +495,116 @@ def test_pip_install_metadata_serves_the_launchers(pip_venv, metadata):
     result = _run([pip_venv['venv'] / 'bin' / 'python', '-c', code], cwd=pip_venv['venv'],
                   timeout=60)
     assert json.loads(result.stdout) == metadata['console_scripts']
+
+
+# --- the tools run from each install, as a user starts them ---------------------------------------
+
+# What the test run adds to the environment and a user's shell does not have: the Makefile's
+# AMENT_PREFIX_PATH, PYTHONPATH, and what the ROS wheels' bootstrapper of the project venv set
+# (LD_LIBRARY_PATH into .venv, and the flag that would stop another venv's bootstrapper).
+NOT_A_USERS_ENV = ('AMENT_PREFIX_PATH', 'PYTHONPATH', 'COLCON_PREFIX_PATH', 'LD_LIBRARY_PATH',
+                   '_ROS_WHEELS_BOOTSTRAP_COMPLETE')
+PROBE = ('import json, exo_afoftsmc, exo_plant_sim, exo_reference\n'
+         'from exo_afoftsmc.config_files import config_dir\n'
+         'from exo_reference.gait import BUILTIN_CSV\n'
+         'print(json.dumps([m.__file__ for m in (exo_afoftsmc, exo_plant_sim, exo_reference)]'
+         ' + [str(config_dir()), str(BUILTIN_CSV)]))')
+LAWS = ('afoftsmc', 'csmc', 'ftsmc')
+STANDARD_CASES = ('nominal', 'mismatch', 'mismatch_offset')
+
+
+class Installed:
+    """How a user starts the tools of one install, from a directory outside the tree.
+
+    pip: the venv's bin/<exe>, nothing sourced. colcon: `source install/local_setup.bash`,
+    then lib/<pkg>/<exe> (what `ros2 run` starts), with the ROS Python (here the project
+    venv's, which has rclpy) first on PATH."""
+
+    def __init__(self, kind, build, cwd):
+        self.kind, self.cwd = kind, cwd
+        self.env = {k: v for k, v in os.environ.items() if k not in NOT_A_USERS_ENV}
+        if kind == 'pip':
+            self.prefix = build['venv']
+            self.python = self.prefix / 'bin' / 'python'
+            self.outside_tree = True
+        else:
+            self.prefix = build['prefix']
+            self.python = 'python'
+            self.setup = build['install'] / 'local_setup.bash'
+            self.env['PATH'] = os.pathsep.join([str(Path(sys.executable).parent), self.env['PATH']])
+            self.outside_tree = not build['symlink']
+
+    def argv(self, exe, *args):
+        if self.kind == 'pip':
+            return [self.prefix / 'bin' / exe if exe != 'python' else self.python, *args]
+        target = self.python if exe == 'python' else self.prefix / 'lib' / PACKAGE / exe
+        return ['bash', '-c', 'source "$0" && exec "$@"', self.setup, target, *args]
+
+    def run(self, exe, *args, timeout=300):
+        return _run(self.argv(exe, *args), env=self.env, cwd=self.cwd, timeout=timeout)
+
+
+@pytest.fixture(params=['pip', 'colcon-copy', 'colcon-symlink'])
+def installed(request, builds, tmp_path):
+    kind, _, mode = request.param.partition('-')
+    build = builds('pip', 'regular') if kind == 'pip' else builds('colcon', mode)
+    cwd = tmp_path / 'user'
+    cwd.mkdir()
+    return Installed(kind, build, cwd)
+
+
+def _in(path, directory):
+    return Path(directory).resolve() in Path(path).resolve().parents
+
+
+def test_installed_modules_and_files_are_the_installs_own(installed):
+    """The modules, the config directory and the builtin gait come from the install prefix
+    (from the tree for a symlink install), found with no environment of ours."""
+    *modules, config, gait = json.loads(installed.run('python', '-c', PROBE).stdout)
+    if installed.outside_tree:
+        for module in modules:
+            assert _in(module, installed.prefix) and not _in(module, REPO), module
+        assert Path(config) == installed.prefix / 'share' / PACKAGE / 'config'
+        assert _in(gait, installed.prefix) and Path(gait).is_file()
+    else:
+        assert all(_in(module, REPO) for module in modules), modules
+        assert Path(config).resolve() == REPO / 'config'
+
+
+def _table(text):
+    """exo_offline's tables without the wall-time column and line (the run's own timing)."""
+    rows = []
+    for line in text.splitlines():
+        if line.startswith('|'):
+            rows.append(line.rstrip('| ').rsplit('|', 1)[0])
+        elif line.strip() and not line.startswith('wall time'):
+            rows.append(line)
+    return rows
+
+
+@pytest.mark.timeout(900)
+def test_exo_offline_runs_the_standard_cases_from_the_install(installed):
+    """`exo_offline --case all` from the install gives the tree's numbers for every case."""
+    args = ('--case', 'all', '--duration', '0.2')
+    got = installed.run('exo_offline', *args).stdout
+    tree = _run([_tool('exo_offline'), *args], cwd=installed.cwd, timeout=300).stdout
+    for case in STANDARD_CASES:
+        assert f'## Case {case}:' in got, got
+    assert all(f'| {law} ' in got for law in LAWS), got
+    assert _table(got) == _table(tree)
+
+
+@pytest.mark.timeout(900)
+def test_exo_experiment_runs_from_the_install(installed, ros_domain):
+    """A short ROS run of every node of the install (recorder, reference, controller, plant as
+    processes over DDS) on a case file, recorded and analysed."""
+    out = installed.cwd / 'run'
+    installed.run('exo_experiment', '--controller', 'csmc', '--case', 'mismatch',
+                  '--duration', '0.3', '--no-figures', '--domain-id', str(ros_domain),
+                  '--output', out, timeout=600)
+    bag = out / 'csmc_mismatch'
+    assert (bag / 'metadata.yaml').is_file() and list(bag.glob('*.mcap'))
+    assert (out / 'report.md').is_file()
+    with open(out / 'metrics.csv', newline='') as f:
+        rows = list(csv.DictReader(f))
+    assert [(r['controller'], r['case'], r['steps']) for r in rows] == [('csmc', 'mismatch', '300')] * 2

@@ -25,7 +25,8 @@ from helpers import (
     stop, test_node, unique_token, wait_for_line, wait_for_subscriber, wait_until,
 )
 
-rclpy = pytest.importorskip("rclpy")
+# Plain imports: a broken ROS install must fail these tests, not skip them.
+import rclpy  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402

@@ -61,19 +61,22 @@ class LockstepDriver:
                 raise AssertionError(f"timed out waiting for {what}")
             self.ex.spin_once(timeout_sec=0.02)
 
-    def settle(self, seconds=0.3):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.ex.spin_once(timeout_sec=0.02)
+    def spin_until_logged(self, proc, pattern, timeout=60.0):
+        """Spins (so that DDS traffic flows) until ``proc``'s log has a line matching
+        ``pattern``: the controller's own word that it has acted on an input."""
+        regex = re.compile(pattern, re.MULTILINE)
+        self.spin_until(lambda: regex.search(read_log(proc)) is not None, timeout,
+                        f"a log line matching {pattern!r}")
 
-    def wait_ready(self, latched_readers: int = 2):
-        """The controller listens, and the latched inputs reach it and the recorder."""
+    def wait_ready(self, ctl, latched_readers: int = 2):
+        """The controller has the reference and listens; the recorder subscribes to the
+        latched inputs."""
         self.spin_until(lambda: self.pub.get_subscription_count() >= 1
                         and self.sub.get_publisher_count() >= 1
                         and self.estop.get_subscription_count() >= latched_readers
                         and self.traj.get_subscription_count() >= latched_readers,
                         what="the controller to listen and the recorder to subscribe")
-        self.settle(0.5)
+        self.spin_until_logged(ctl, r"reference received")
 
     def call(self, srv_type, name: str, request):
         return call_spinning(self.node, self.spin_until, srv_type, name, request)
@@ -90,13 +93,10 @@ class LockstepDriver:
         msg.header.stamp = ros_io.ns_to_stamp(k * T_NS)
         return msg
 
-    def send(self, msg, answered=True):
+    def send(self, msg):
         n = len(self.commands)
         self.pub.publish(msg)
         stamp = ros_io.stamp_to_ns(msg.header.stamp)
-        if not answered:
-            self.settle(0.2)
-            return None
         for _ in range(10):  # re-send like the plant does: a duplicate gets the same answer
             try:
                 self.spin_until(lambda: any(c[0] == stamp for c in self.commands[n:]), 3.0,
@@ -121,7 +121,7 @@ def controller_session(tmp_path, ros_domain):
                           "-p", "recorders:=1"), env, tmp_path / "ctl.log") as ctl:
         wait_for_line(rec, "recording to")
         driver = LockstepDriver(node)
-        driver.wait_ready()
+        driver.wait_ready(ctl)
         yield driver, ctl, rec, tmp_path
         stop(ctl)
         stop(ref)
@@ -142,18 +142,23 @@ def test_bad_input_never_reaches_the_motors(controller_session):
     extra = d.send(d.state(15, names=["ankle_angle_r", "hip_flexion_r", "knee_flexion_r"],
                            position=None))
     assert np.all(np.isfinite(reordered)) and np.all(np.isfinite(extra)) and np.any(extra != 0)
-    # a duplicate stamp is answered with the same command again; an older one is refused
+    # a duplicate stamp is answered with the same command again; an older one is refused and
+    # gets no answer: once the controller has logged the rejection, the answer to the next
+    # state (same reliable, ordered topic) proves that none for the older one was sent
     again = d.send(d.state(15, position=[5.0, 5.0]))
     np.testing.assert_array_equal(again, extra)
-    d.send(d.state(14), answered=False)
-    assert [c for c in d.commands if c[0] == 14 * T_NS][-1][2] == reordered.tolist()
-    # a malformed trajectory is refused and the loop goes on with the old one
+    answers_to_14 = sum(c[0] == 14 * T_NS for c in d.commands)
+    d.pub.publish(d.state(14))
+    d.spin_until_logged(ctl, r"rejected \(out-of-order stamp\)")
+    # a malformed trajectory is refused (logged) and the loop goes on with the old one
     bad = JointTrajectory(joint_names=JOINTS)
     bad.points = [JointTrajectoryPoint(positions=[0.0, 0.0], velocities=[0.0, 0.0], accelerations=[0.0, 0.0]),
                   JointTrajectoryPoint(positions=[0.0, 0.0], velocities=[0.0, 0.0], accelerations=[0.0, 0.0])]
     d.traj.publish(bad)
-    d.settle()
+    d.spin_until_logged(ctl, r"rejected \(bad trajectory\)")
     assert np.any(d.send(d.state(16)) != 0)
+    assert sum(c[0] == 14 * T_NS for c in d.commands) == answers_to_14
+    assert [c for c in d.commands if c[0] == 14 * T_NS][-1][2] == reordered.tolist()
     # a huge offset makes the law ask for far more than the limit: saturated, finite
     big = d.send(d.state(17, position=[1.5, 1.9], velocity=[0.0, 0.0]))
     assert np.all(np.abs(big) <= LIMIT) and np.any(np.abs(big) == LIMIT)
@@ -177,11 +182,11 @@ def test_estop_and_enable_force_the_safe_torque_within_two_steps(controller_sess
     for k in range(20):
         d.send(d.state(k))
     d.estop.publish(Bool(data=True))
-    d.settle()                       # the controller has seen the e-stop (detection) ...
+    d.spin_until_logged(ctl, r"E-STOP")  # the controller has seen the e-stop (detection) ...
     after = [d.send(d.state(k)) for k in range(20, 40)]
     assert all(u.tolist() == [0.0, 0.0] for u in after)   # ... and the next step is safe
     d.estop.publish(Bool(data=False))
-    d.settle()
+    d.spin_until_logged(ctl, r"e-stop cleared")
     resumed = [d.send(d.state(k)) for k in range(40, 50)]
     assert all(np.any(u != 0) for u in resumed)
     response = d.call(SetBool, "/exo_controller/enable", SetBool.Request(data=False))
@@ -295,7 +300,9 @@ def test_controller_commands_the_safe_torque_when_states_stop(tmp_path, ros_doma
         assert spin_until(lambda: any(v == [0.0, 0.0] for _, v in got[n:]), 10), \
             "no safe torque after the plant stopped"
         first_safe = n + next(i for i, (_, v) in enumerate(got[n:]) if v == [0.0, 0.0])
-        spin_until(lambda: False, 0.5)
+        # the watchdog commands every period while states are missing: judge 50 of them
+        assert spin_until(lambda: len(got) >= first_safe + 50, 10), \
+            f"the watchdog sent {len(got) - first_safe} commands in 10 s"
         assert all(v == [0.0, 0.0] for _, v in got[first_safe:])
         detected = got[first_safe][0] - stopped
         print(f"safe torque {detected * 1e3:.0f} ms after the plant stopped (state_timeout 50 ms)")

@@ -499,8 +499,8 @@ def test_decoder_ignores_padding_and_trailing_bytes():
 
 
 def test_decoder_equals_rclpy_serialisation():
-    serialization = pytest.importorskip("rclpy.serialization")
-    sensor_msgs = pytest.importorskip("sensor_msgs.msg")
+    import rclpy.serialization as serialization      # the ROS install must work: no skip
+    import sensor_msgs.msg as sensor_msgs
     rng = np.random.default_rng(5)
     payloads, expected = [], []
     for names, frame, lengths in _random_layouts(rng, 30):

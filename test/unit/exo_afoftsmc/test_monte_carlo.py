@@ -13,7 +13,7 @@ from exo_afoftsmc import experiment, monte_carlo as mc
 from exo_afoftsmc.closed_loop import run
 from exo_afoftsmc.scenario import load_scenario
 from exo_afoftsmc.sensor import Sensor, SensorConfig, encoder_resolution
-from exo_afoftsmc.errors import ExoError, ParameterError
+from exo_afoftsmc.errors import ExoError, ParameterError, SimulationError
 
 SHORT = 0.3      # s: keeps every loop here at 300 steps
 N = 4
@@ -328,15 +328,37 @@ def test_progress_bar_only_on_request(capsys):
     assert quiet.getvalue() == ""
 
 
-def test_a_loop_that_blows_up_is_a_diverged_run(monkeypatch):
-    """A state that overflows inside the plant's scalar dynamics raises (math domain error):
-    the run is diverged, with infinite metrics, not an aborted study."""
+def test_a_plant_that_blows_up_is_a_diverged_run(monkeypatch):
+    """The plant's SimulationError (a state that left the floats) makes the run diverged, with
+    infinite metrics, not an aborted study."""
     def explode(*args, **kwargs):
-        raise ValueError("math domain error")
+        raise SimulationError("simulation diverged at step 7 (state [nan, nan, nan, nan])")
     monkeypatch.setattr(mc, "run", explode)
     row = mc.run_one("csmc", {}, 0.01)
-    assert row["status"] == "diverged" and "math domain error" in row["reason"]
+    assert row["status"] == "diverged" and "diverged at step 7" in row["reason"]
     assert row["rmse_hip"] == math.inf and row["chattering_knee"] == math.inf
+
+
+@pytest.mark.parametrize("error", [ValueError("bad shape"), ParameterError("x", "> 0", -1),
+                                   ZeroDivisionError("division by zero"), KeyError("q")],
+                         ids=["ValueError", "ParameterError", "ZeroDivisionError", "KeyError"])
+def test_any_other_error_stops_the_study_instead_of_counting_as_divergence(monkeypatch, error):
+    """A coding or set-up error inside the loop is not a result: it propagates."""
+    def broken(*args, **kwargs):
+        raise error
+    monkeypatch.setattr(mc, "run", broken)
+    with pytest.raises(type(error)):
+        mc.run_one("csmc", {}, 0.01)
+
+
+def test_a_real_divergence_is_counted_through_the_simulation_error():
+    """Gains that make the law run away with no torque limit (the plant's SimulationError, or a
+    non-finite state): diverged, the others fine, with the real loop."""
+    wild = {"controller": {"afoftsmc.delta": 1e9, "afoftsmc.epsilon": 1.0e-6},
+            "plant": {"torque_limit": [math.inf, math.inf]}}
+    row = mc.run_one("afoftsmc", wild, 0.2)
+    assert row["status"] == "diverged", row["reason"]
+    assert "diverged" in row["reason"] or "non-finite" in row["reason"] or "hard stop" in row["reason"]
 
 
 # ---- variants: LAW[+OPTION...] -------------------------------------------------------------

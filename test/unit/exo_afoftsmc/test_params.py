@@ -175,7 +175,6 @@ def test_spec_list_length_fixed_any_or_the_defaults():
 
 
 def test_spec_descriptor_of_a_variable_length_string_list_is_a_string_array():
-    pytest.importorskip("rclpy")
     from rcl_interfaces.msg import ParameterType
     from exo_afoftsmc.ros_io import _descriptor
     spec = ParamSpec("ros2_control.joints", ["a", "b"], "joints", length=None)
@@ -232,7 +231,6 @@ def test_node_tables_extend_the_core_tables():
 
 
 def test_node_modules_use_the_moved_tables():
-    pytest.importorskip("rclpy")
     import exo_afoftsmc.controller_node as controller_node
     import exo_plant_sim.node as plant_node
     assert controller_node.NODE_PARAMS is CONTROLLER_NODE_PARAMS

@@ -223,12 +223,45 @@ def test_ftsmc_literal_eq51_grows_where_corrected_tracks(gait, model):
 
 # ------------------------------------------------------------------ structure of u
 
+def printed_terms(kind, cfg, x, ref, frac):
+    """u_eq and u_sw of eq (18) (AFOFTSMC, D^λ at k = ``frac``), (50) (CSMC) and the corrected
+    (52) (FTSMC) written out with the Euler model of math.md §2: [C b]⁻¹ = M / T."""
+    f, M = euler_f(LegParams(), x)
+    e, nxt = ref.x_d - x, ref.x_d_next - f
+    if kind == "afoftsmc":
+        c1, c2 = np.array(cfg.c1), np.array(cfg.c2)
+        s = c1 * e[:2] + e[2:] + c2 * frac
+        return M / T @ (c1 * nxt[:2] + nxt[2:] + c2 * frac), -(M / T @ reaching_eq19(cfg, s))
+    c1 = np.array(cfg.c if kind == "csmc" else cfg.c1)
+    terminal = 0.0 if kind == "csmc" else np.array(cfg.c2) * sig(e[:2], cfg.alpha)
+    s = c1 * e[:2] + e[2:] + terminal
+    gao = -(1 - cfg.q_c * T) * s + np.array(cfg.eps_c) * T * np.sign(s)
+    return M / T @ (c1 * nxt[:2] + nxt[2:] + terminal), M / T @ gao
+
+
 @pytest.mark.parametrize("kind", ["afoftsmc", "csmc", "ftsmc"])
-def test_u_is_u_eq_plus_u_sw(gait, model, kind):
-    law = make_law(kind, model)
-    result = rk4_run(law, gait, offset=0.02, steps=200)
-    np.testing.assert_allclose(result.signal("u_eq") + result.signal("u_sw"), result.u,
-                               rtol=1e-12, atol=1e-9)
+def test_u_eq_and_u_sw_are_the_printed_terms(gait, model, kind):
+    """Along 80 steps from off-reference states, the recorded u_eq and u_sw are the equations'
+    terms (computed here, the fractional history by the direct GL sum), and u is their sum.
+    AFOFTSMC with ε = 1, m = 1, so that P (≈ 1e-12 with the paper's ε = 500) and u_sw are of
+    order 1."""
+    law = make_law(kind, model, LawConfigs(afoftsmc=AfoftsmcConfig(epsilon=1.0, m=1.0, memory=40)))
+    cfg = law.config
+    rows = {g: law.signal_groups.index(g) for g in ("u_eq", "u_sw", "u")}
+    hist = []
+    for k, x in enumerate(offset_states(gait, 80)):
+        ref = gait.sample(k * T)
+        frac = None
+        if kind == "afoftsmc":
+            hist.append(sig((ref.x_d - x)[:2], cfg.beta_q / cfg.beta_p))
+            frac = gl_direct(cfg.lam, hist, cfg.memory)
+        u = law.step(x, ref)
+        u_eq, u_sw = printed_terms(kind, cfg, x, ref, frac)
+        np.testing.assert_allclose(law.signals[rows["u_eq"]], u_eq, rtol=1e-9, atol=1e-7)
+        np.testing.assert_allclose(law.signals[rows["u_sw"]], u_sw, rtol=1e-9, atol=1e-7)
+        np.testing.assert_allclose(u, u_eq + u_sw, rtol=1e-9, atol=1e-7)
+        np.testing.assert_array_equal(law.signals[rows["u"]], u)
+    assert np.max(np.abs(u_sw)) > 1e-3          # the switching term is not trivially zero
 
 
 def test_csmc_first_command_is_eq50_written_out(gait, model):

@@ -1,11 +1,17 @@
 """Dynamics (eq 3) and discrete models (eq 7-10): structure, energy, gravity, consistency."""
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from exo_afoftsmc.errors import ParameterError
 from exo_plant_sim.dynamics import DiscreteModel, DiscreteModelConfig, LegDynamics, LegParams
+
+# The written-out M, C q̇, G of math.md §1 that the control-law tests use too.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "exo_afoftsmc"))
+from leg_oracle import leg_terms  # noqa: E402
 
 RNG = np.random.default_rng(7)
 
@@ -121,13 +127,31 @@ def test_discrete_models_agree_with_continuous_dynamics(method):
         np.testing.assert_allclose((pred[2:] - dq) / 0.001, ddq, rtol=0.05, atol=1.0)
 
 
-def test_discrete_b_matrix_is_T_times_inverse_mb():
-    model = DiscreteModel(DiscreteModelConfig())
-    x = np.array([0.3, 0.9, 1.0, -2.0])
-    f, mb = model.terms(x)
-    u = np.array([3.0, -1.0])
-    np.testing.assert_allclose(model.predict(x, u) - f,
-                               np.r_[0, 0, 0.001 * np.linalg.solve(mb, u)], atol=1e-15)
+def test_euler_model_is_the_explicit_euler_step_of_eq3():
+    """x(k+1) = [q + T q̇; q̇ + T M⁻¹(u − C q̇ − G)] with M, C q̇, G written out from math.md §1
+    (leg_oracle), not from the model under test."""
+    model = DiscreteModel(DiscreteModelConfig(dt=0.001, method="euler"))
+    for q, dq in zip(*random_states(10)):
+        x = np.r_[q, dq]
+        u = RNG.uniform(-30, 30, 2)
+        M, cq, G = leg_terms(model.config.params, x)
+        expected = np.r_[q + 0.001 * dq, dq + 0.001 * np.linalg.solve(M, u - cq - G)]
+        np.testing.assert_allclose(model.predict(x, u), expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["euler", "lagrangian"])
+def test_the_torque_enters_through_T_times_the_inverse_mass_matrix(method):
+    """x(k+1)(u) − x(k+1)(0) = [0; T M⁻¹ u] (eq 8-10), M from math.md §1 (leg_oracle) at q(k) for
+    explicit Euler and at q(k+1) = q + T q̇ for the discrete Lagrangian form (eq 7)."""
+    model = DiscreteModel(DiscreteModelConfig(dt=0.001, method=method))
+    for q, dq in zip(*random_states(10)):
+        x = np.r_[q, dq]
+        u = RNG.uniform(-30, 30, 2)
+        at = x if method == "euler" else np.r_[q + 0.001 * dq, dq]
+        M, _, _ = leg_terms(model.config.params, at)
+        np.testing.assert_allclose(model.predict(x, u) - model.predict(x, np.zeros(2)),
+                                   np.r_[0.0, 0.0, 0.001 * np.linalg.solve(M, u)],
+                                   rtol=1e-9, atol=1e-12)
 
 
 def test_lagrangian_form_conserves_energy_better_than_nothing_and_is_stable():

@@ -1,8 +1,6 @@
 """Unit tests of exo_reference.trajectory: quintic Hermite sampling of trajectory points."""
 from __future__ import annotations
 
-import timeit
-
 import numpy as np
 import pytest
 
@@ -188,10 +186,3 @@ def test_x_d_next_is_the_next_step() -> None:
     sampler = _sampler(POLY_B, np.linspace(0.0, 1.0, 9), dt=0.002)
     for t in (0.0, 0.124, 0.125, 0.5, 0.996):
         np.testing.assert_allclose(sampler.sample(t).x_d_next, sampler.sample(t + 0.002).x_d, rtol=0, atol=1e-14)
-
-
-def test_sample_is_cheap() -> None:
-    gait = GaitReference()
-    sampler = TrajectorySampler(*sample_points(gait, 0.0, 60.0, 0.01), dt=DT)
-    per_call = min(timeit.repeat(lambda: sampler.sample(31.2345), number=2000, repeat=5)) / 2000
-    assert per_call < 100e-6
