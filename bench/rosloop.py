@@ -235,9 +235,44 @@ def _wait_for(log: Path, text: str, child: Child, timeout: float) -> None:
     raise RuntimeError(f"no '{text}' in {log} within {timeout:.0f} s")
 
 
-def timer_probe(duration: float, domain: int, env_for) -> dict:
+def timer_probe(duration: float, domain: int, env_for, thread_priority: int = 0) -> dict:
     """The floor of the real-time figures: a bare 1 kHz wall timer, same executor, same
     missed-period count as the plant's realtime tick (bench/timer_probe.py)."""
-    return run_json([PYTHON, str(BENCH / "timer_probe.py"), "--duration", str(duration)],
+    return run_json([PYTHON, str(BENCH / "timer_probe.py"), "--duration", str(duration),
+                     "--thread-priority", str(thread_priority)],
                     env_for(domain), timeout=60 + 2 * duration)
+
+
+def robot(controller: str, duration: float, domain: int, env_for, out: Path, trigger: str = "state",
+          thread_priority: int = 50) -> dict:
+    """exo_controller (config/<controller>_hardware.yaml) against the plant as a ros2_control
+    robot (config/robot_ros2_control.yaml) for ``duration`` s of wall time, with the reference
+    node; no recorder (a robot run). Both loops at SCHED_FIFO ``thread_priority`` (0: normal
+    scheduling). Returns the robot's and the controller's stats lines and the CPU per process."""
+    from common import REPO
+    cfg = REPO / "config"
+    out.mkdir(parents=True, exist_ok=True)
+    env = env_for(domain)
+    rt = ["-p", f"thread_priority:={thread_priority}", "-p", f"lock_memory:={'true' if thread_priority else 'false'}"]
+    ref = start([PYTHON, "-m", "exo_reference.node", "--ros-args", "--params-file", str(cfg / "reference.yaml"),
+                 "-p", "use_sim_time:=false", "-p", "window:=2.0"], env, log=out / "reference.log")
+    ctl = start([PYTHON, "-m", "exo_afoftsmc.controller_node", "--ros-args", "--params-file",
+                 str(cfg / f"{controller}_hardware.yaml"), "-p", f"trigger:={trigger}", *rt],
+                env, log=out / "controller.log")
+    _wait_for(out / "controller.log", "reference received", ctl, 60.0)
+    plant = start([PYTHON, "-m", "exo_plant_sim.node", "--ros-args", "--params-file",
+                   str(cfg / "robot_ros2_control.yaml"), "-p", f"duration:={duration}", *rt],
+                  env, log=out / "plant.log")
+    try:
+        cpu = watch([plant, ctl, ref], timeout=120 + 2 * duration, log=out / "plant.log")
+    finally:
+        plant.stop()
+        ctl.stop()
+        ref.stop()
+    res = {"plant_stats": parse_log(out / "plant.log").get("stats", {}),
+           "controller_stats": parse_log(out / "controller.log", "exo_controller").get("stats", {}),
+           "cpu_s": cpu, "trigger": trigger, "thread_priority": thread_priority}
+    if not res["plant_stats"]:
+        raise RuntimeError("the robot logged no stats:\n" + (out / "plant.log").read_text()[-2000:])
+    return res
 

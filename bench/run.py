@@ -3,9 +3,11 @@
     python bench/run.py [--quick] [--only SECTION ...] [--before REV] [--output FILE]
                         [--keep DIR] [--domain-id N]
 
-Sections: laws (controller compute per step), offline (the loop without middleware), lockstep
-(the loop over topics, separate processes, against a bare ping-pong), composed (the three
-nodes in one process), realtime (1 kHz wall clock), recorder, analyzer. ``--quick`` shortens
+Sections: laws (controller compute per step), offline (the loop without middleware),
+controller (the node's state → command path, bench/controller_path.py), lockstep (the loop over
+topics, separate processes, against a bare ping-pong), composed (the three nodes in one
+process), realtime (1 kHz wall clock), robot (exo_controller against the plant as a
+ros2_control robot, with the real-time options), recorder, analyzer. ``--quick`` shortens
 every run (for a smoke test; figures are noisier). ``--before REV`` also measures the code
 with the hot-path files (HOT_PATH below) as they were at REV, everything else as in the
 working tree, alternately with the current code: the before/after section.
@@ -39,13 +41,18 @@ import rosloop  # noqa: E402
 from common import (BENCH, PYTHON, REPO, Section, bench_domain, children, fmt, load_text,  # noqa: E402
                     loadavg, machine, ratio, ros_env, run_json, verdict)
 
-SECTIONS = ("laws", "offline", "lockstep", "composed", "realtime", "recorder", "analyzer")
+SECTIONS = ("laws", "offline", "controller", "lockstep", "composed", "realtime", "robot",
+            "recorder", "analyzer")
 #: The core hot-path files this benchmark work may edit (``--before`` takes them from REV).
 HOT_PATH = ("exo_afoftsmc/sliding_mode.py", "exo_afoftsmc/fractional.py",
-            "exo_plant_sim/dynamics.py", "exo_reference/trajectory.py", "exo_reference/gait.py")
+            "exo_plant_sim/dynamics.py", "exo_reference/trajectory.py", "exo_reference/gait.py",
+            "exo_afoftsmc/controller_node.py", "exo_afoftsmc/ros_io.py", "exo_afoftsmc/safety.py")
 PACKAGES = ("exo_afoftsmc", "exo_plant_sim", "exo_reference", "config")
 #: Middleware deliveries (one publish reaching one subscriber) per lockstep step, 4 processes.
-DELIVERIES_PER_STEP = 9
+#: /joint_states to controller and recorder, the effort command to plant and recorder, the
+#: internals to the recorder, and /clock (every 10 steps) to reference, controller, recorder.
+#: (No Float64MultiArray: its only subscriber is the recorder, so the controller does not send it.)
+DELIVERIES_PER_STEP = 5.3
 #: What-if lockstep runs with existing parameters (full mode): who pays for which message.
 ABLATIONS = (
     ("reference without sim time (no /clock to it)",
@@ -385,16 +392,17 @@ class Bench:
                    "message delivery (ping + pong CPU over the timed round trips / 2 "
                    "deliveries; all threads, so the middleware's own threads count). One "
                    "lockstep step with the recorder makes "
-                   f"{DELIVERIES_PER_STEP} deliveries (/clock to reference, controller and "
-                   "recorder; /joint_states to controller and recorder; the effort command to "
-                   "plant and recorder; the Float64MultiArray commands and the internals to the "
-                   f"recorder): {DELIVERIES_PER_STEP} × {fmt(per_delivery)} = "
+                   f"{DELIVERIES_PER_STEP} deliveries (/joint_states to controller and recorder; "
+                   "the effort command to plant and recorder; the internals to the recorder; "
+                   "/clock every 10 steps to reference, controller and recorder; no "
+                   "Float64MultiArray, which only the recorder would read): "
+                   f"{DELIVERIES_PER_STEP} × {fmt(per_delivery)} = "
                    f"{fmt(DELIVERIES_PER_STEP * per_delivery, 0)} µs, against "
                    f"{fmt(total, 0)} µs of CPU measured per step for the four processes "
                    f"({r0['law']}). With 2 cores the wall time per step cannot be less than "
                    "half the CPU per step: at the CPU cost measured in this run the RTF could "
                    f"not exceed about {fmt(2000.0 / total, 1)} even with both cores to itself, "
-                   "below the target of 3.")
+                   "(the RTF target: 2).")
             s.text()
         worst_rtf = min(r["rtf"] for r in main)
         worst_ratio = max(ratio(r["per_step_us"], floor["per_step_us"]) for r in main)
@@ -533,6 +541,104 @@ class Bench:
                  f"{probe_rate * 100:.3f} %)", miss <= 0.001 and not failed)
         self.close(s)
 
+    # ---------------------------------------------------------- controller path, robot
+    def controller(self) -> None:
+        s = self.section("controller", "Controller state → command path")
+        trees = {"now": REPO}
+        if self.before is not None:
+            trees["before"] = self.before
+        args = [PYTHON, str(BENCH / "controller_path.py"), "--rounds", "2" if self.quick else "5",
+                "--states", "1000" if self.quick else "2000", "--domain-id", str(self.domain)]
+        for name, tree in trees.items():
+            args += ["--tree", f"{name}={tree}"]
+        res = run_json(args, ros_env(self.domain), timeout=1800)
+        s.text("`bench/controller_path.py`: the real `ControllerNode` (config/afoftsmc.yaml, real "
+               "time) and `ReferenceNode` in one process; the node's state callback body "
+               "(`answer`) is called on the paper's gait states, and a sink process subscribes to "
+               "the three outputs as the plant and a recorder do, so that every publish has a "
+               "matched reader in another process. *compute* is the node's own figure (its "
+               "`stats` compute_us: state in → command published); *whole call* adds the "
+               "internals publish after the command. Trees run in alternating blocks, each a "
+               "fresh process; *before* is the code as of `--before` (if given).")
+        s.text()
+        rows = []
+        for name, r in res.items():
+            c, w = r["compute_us"], r["call_us"]
+            rows.append([name, fmt(c["median"]), fmt(c["p99"]), fmt(c["max"]), fmt(w["median"]),
+                         fmt(w["p99"]), c["n"]])
+        s.table(["code", "compute median µs", "p99 µs", "max µs", "whole call median µs",
+                 "p99 µs", "states"], rows)
+        now = res["now"]["compute_us"]
+        if "before" in res:
+            b = res["before"]["compute_us"]
+            s.text(f"Before → now: median {fmt(b['median'])} → {fmt(now['median'])} µs "
+                   f"({fmt(ratio(now['median'], b['median']), 2)}×), p99 {fmt(b['p99'])} → "
+                   f"{fmt(now['p99'])} µs.")
+            s.text()
+        s.target("controller state → command p50 ≤ 150 µs", f"{fmt(now['median'])} µs",
+                 now["median"] <= 150)
+        s.target("controller state → command p99 ≤ 600 µs", f"{fmt(now['p99'])} µs",
+                 now["p99"] <= 600)
+        self.close(s)
+
+    def robot(self) -> None:
+        s = self.section("robot", "Against a ros2_control robot, 1 kHz")
+        duration = 10.0 if self.quick else 60.0
+        runs = [("csmc", "state", 50), ("csmc", "timer", 50), ("csmc", "state", 0),
+                ("afoftsmc", "state", 50)]
+        if self.quick:
+            runs = runs[:2]
+        probe_s = min(duration, 20.0)
+        probes = {50: [], 0: []}
+        results = []
+        floor = rosloop.pingpong(self.domain, self.env_for, 2000 if self.quick else 10000)
+        for law, trigger, prio in runs:
+            probes[prio].append(rosloop.timer_probe(probe_s, self.domain, self.env_for, prio))
+            out = self.work / f"robot_{law}_{trigger}_{prio}"
+            results.append(rosloop.robot(law, duration, self.domain, self.env_for, out, trigger, prio))
+        for prio in (50, 0):
+            probes[prio].append(rosloop.timer_probe(probe_s, self.domain, self.env_for, prio))
+        s.text(f"exo_controller (`config/<law>_hardware.yaml`: delay compensation, limits, "
+               f"SCHED_FIFO 50 + mlockall + gc freeze unless the row says otherwise) against "
+               f"`exo_plant_sim` as a ros2_control robot (`config/robot_ros2_control.yaml`: "
+               f"its own 1 kHz update on the wall clock, SystemDefaultsQoS, the last command held), "
+               f"with exo_reference in rolling windows; {duration:g} s of wall time, no recorder. "
+               f"*fresh command*: updates whose applied command arrived less than 2 ms before "
+               f"(the robot's `stale_2ms_fraction`, over the updates that had a command). Missed "
+               f"periods: the robot's update loop, against `bench/timer_probe.py` (a bare 1 kHz "
+               f"timer) with the same priority settings, run before each run and at the end. "
+               f"Two-process ping-pong round trip in this run: median "
+               f"{fmt(floor['rtt_us_median'])} µs, p99 {fmt(floor['rtt_us_p99'])} µs.")
+        s.text()
+        rows = []
+        for r in results:
+            st, ctl = r["plant_stats"], r["controller_stats"]
+            updates = max(1, int(st.get("updates", 0)))
+            fresh = 1.0 - float(st.get("stale_2ms_fraction", 1.0))
+            r["fresh"] = fresh
+            r["miss"] = st.get("missed_periods", 0) / updates
+            rows.append([f"{ctl.get('controller_type')}, trigger {r['trigger']}, "
+                         + (f"SCHED_FIFO {r['thread_priority']}" if r["thread_priority"] else "normal scheduling"),
+                         f"{fresh * 100:.2f} %", st.get("command_age_us_p50"), st.get("command_age_us_p99"),
+                         f"{st.get('missed_periods')} of {updates} ({r['miss'] * 100:.3f} %)",
+                         ctl.get("skipped_states"), ctl.get("compute_us_median"), ctl.get("compute_us_p99"),
+                         ctl.get("compute_us_max"), _cpu_text(r["cpu_s"], updates)])
+        s.table(["run", "fresh command", "command age p50 µs", "p99 µs", "robot missed periods",
+                 "states skipped", "compute p50 µs", "p99 µs", "max µs", "CPU µs per period"], rows)
+        for prio, ps in probes.items():
+            rates = ", ".join(f"{p['miss_rate'] * 100:.3f} %" for p in ps)
+            s.text(f"Bare 1 kHz timer, {'SCHED_FIFO ' + str(prio) if prio else 'normal scheduling'}: "
+                   f"missed {rates} ({probe_s:g} s each).")
+            s.text()
+        main = results[0]
+        base = max(min(p["miss_rate"] for p in probes[50]), 1e-6)
+        s.target("robot: a command younger than 2 ms in ≥ 99.5 % of periods",
+                 f"{main['fresh'] * 100:.2f} % (csmc, trigger state, FIFO 50)", main["fresh"] >= 0.995)
+        s.target("robot: missed periods ≤ 2× bare timer (same priority)",
+                 f"{fmt(main['miss'] / base, 2)}× ({main['miss'] * 100:.3f} % vs "
+                 f"{base * 100:.3f} %)", main["miss"] <= 2 * base)
+        self.close(s)
+
     # ---------------------------------------------------------- recorder, analyzer
     def recorder(self) -> None:
         s = self.section("recorder", "Recorder throughput")
@@ -652,8 +758,8 @@ def write_markdown(path: Path, bench: Bench, elapsed: float) -> None:
     blocks = dict(kept)
     for s in bench.sections:
         blocks[s.key] = (s.markdown() + f"\n<!-- targets: {json.dumps(s.targets)} -->\n")
-    order = ["laws", "offline", "parity", "lockstep", "composed", "realtime", "recorder",
-             "analyzer"]
+    order = ["laws", "offline", "parity", "controller", "lockstep", "composed", "realtime",
+             "robot", "recorder", "analyzer"]
     targets = []
     for key in order:
         if key in blocks:
@@ -704,8 +810,9 @@ def main(argv: list[str] | None = None) -> int:
             bench = Bench(args, work)
             print(f"bench: sections {', '.join(want)}; domain {bench.domain}; work dir {work}",
                   flush=True)
-            steps = [("laws", None), ("offline", None), ("lockstep", bench.lockstep),
-                     ("composed", bench.composed), ("realtime", bench.realtime),
+            steps = [("laws", None), ("offline", None), ("controller", bench.controller),
+                     ("lockstep", bench.lockstep), ("composed", bench.composed),
+                     ("realtime", bench.realtime), ("robot", bench.robot),
                      ("recorder", bench.recorder), ("analyzer", bench.analyzer)]
             if "laws" in want or "offline" in want:
                 print("bench: core (laws/offline)", flush=True)

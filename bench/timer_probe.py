@@ -4,7 +4,10 @@ Same executor and spin loop as the nodes, and the same missed-period rule as the
 realtime tick: at each tick, ``due = (now − t0) // T``; a tick that finds it is ``behind`` > 1
 periods counts ``behind − 1`` missed periods. Also the tick's lateness against its due time.
 
-    python bench/timer_probe.py --duration S        # prints one JSON line
+    python bench/timer_probe.py --duration S [--thread-priority P]   # prints one JSON line
+
+``--thread-priority`` runs the timer's thread at SCHED_FIFO P with memory locked, as the
+nodes' ``thread_priority`` / ``lock_memory`` options do (exo_afoftsmc/realtime.py).
 """
 from __future__ import annotations
 
@@ -23,6 +26,7 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.task import Future  # noqa: E402
 
 from exo_afoftsmc import ros_io  # noqa: E402
+from exo_afoftsmc.realtime import RealtimeConfig, apply  # noqa: E402
 
 DT_NS = 1_000_000
 
@@ -55,8 +59,12 @@ class Probe(Node):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--thread-priority", type=int, default=0)
     args = ap.parse_args()
     rclpy.init()
+    applied, warnings = apply(RealtimeConfig(thread_priority=args.thread_priority,
+                                             lock_memory=args.thread_priority > 0,
+                                             gc="freeze" if args.thread_priority else "default"))
     executor = ros_io.make_executor()
     probe = Probe(args.duration)
     executor.add_node(probe)
@@ -73,7 +81,8 @@ def main() -> int:
                       "miss_rate": probe.missed / probe.steps,
                       "tick_late_us_p50": float(np.percentile(late, 50)) if late.size else 0.0,
                       "tick_late_us_p99": float(np.percentile(late, 99)) if late.size else 0.0,
-                      "tick_late_us_max": float(late.max()) if late.size else 0.0}))
+                      "tick_late_us_max": float(late.max()) if late.size else 0.0,
+                      "realtime": applied, "warnings": warnings}))
     return 0
 
 

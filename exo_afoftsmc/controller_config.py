@@ -72,12 +72,18 @@ CONTROLLER_PARAMS = [
     ParamSpec("ftsmc.q_c", 50.0, "Gao reaching-law rate q_c (not given)", 0.0, 1e6),
     ParamSpec("ftsmc.literal_eq51", False, "use eq (51) as printed (unstable) instead of the corrected form"),
     *SAFETY_PARAMS,
-    ParamSpec("delay_compensation", "none", "none | predict: compute the law on the state "
-              "predicted delay_steps ahead with the nominal model and the commands sent (for the "
-              "one-sample delay of real hardware; the paper's configs use none)",
+    ParamSpec("delay_compensation", "none", "none | predict | adaptive: compute the law on the "
+              "state predicted over the delay with the nominal model and the commands sent (for "
+              "the one-sample delay of real hardware; the paper's configs use none); predict: "
+              "delay_steps periods for every state; adaptive (node): per state, the update that "
+              "follows the command's expected arrival (at least delay_steps; offline = predict)",
               choices=DELAY_COMPENSATIONS),
     ParamSpec("delay_steps", 1, "delay_compensation predict: control periods of delay to "
-              "predict over (1 = a command applied from the next update)", 1, 20),
+              "predict over (1 = a command applied from the next update); adaptive: the least",
+              1, 20),
+    ParamSpec("delay_margin", 0.0002, "delay_compensation adaptive: a command must be published "
+              "this long [s] before the robot's update to act from it (delivery and the robot's "
+              "own latency)", 0.0, 0.1),
     ParamSpec("disturbance_observer", "none", "none | dob: subtract the one-step-delayed "
               "estimate of the torque disturbance (nominal model, low-passed at dob_bandwidth) "
               "from the law's command, before the safety filter; with delay_compensation predict "
@@ -159,7 +165,7 @@ def safety_config(p: Mapping[str, Any]) -> SafetyConfig:
 def observer_config(p: Mapping[str, Any]) -> DobConfig:
     """The disturbance observer's config: it takes the command sent ``delay_steps`` + 1
     periods ago as applied when the delay is compensated, the previous one otherwise."""
-    delay = p["delay_steps"] if p["delay_compensation"] == "predict" else 0
+    delay = p["delay_steps"] if p["delay_compensation"] != "none" else 0
     return DobConfig(bandwidth=p["dob_bandwidth"], delay_steps=delay, dt=p["dt"])
 
 
@@ -169,7 +175,7 @@ def build_controller(overrides: Mapping[str, Any] | None = None) -> SafeControll
     model = nominal_model(p)
     law = make_law(p["controller_type"], model, law_configs(p))
     predictor = (StatePredictor(model, p["delay_steps"])
-                 if p["delay_compensation"] == "predict" else None)
+                 if p["delay_compensation"] != "none" else None)
     dob_config = observer_config(p)        # checked even when the observer is off
     observer = (DisturbanceObserver(model, dob_config)
                 if p["disturbance_observer"] == "dob" else None)

@@ -44,6 +44,7 @@ from exo_afoftsmc import ros_io
 from exo_afoftsmc.controller_config import (CONTROLLER_NODE_PARAMS, CONTROLLER_PARAMS,
                                             build_controller, law_configs, observer_config,
                                             safety_config)
+from exo_afoftsmc.delay import DelayEstimator
 from exo_afoftsmc.errors import ExoError, InputError, ParameterError
 from exo_afoftsmc.param_spec import resolve
 from exo_afoftsmc.realtime import REALTIME_PARAMS, apply as apply_realtime, realtime_config
@@ -53,7 +54,7 @@ NODE_PARAMS = CONTROLLER_NODE_PARAMS
 #: what cannot change while running (the law's structure); gains and limits can.
 _READ_ONLY = ("controller_type", "joint_names", "dt", "trigger", "publish_internals", "recorders",
               "afoftsmc.memory", "afoftsmc.lambda", "start_enabled", "autostart",
-              "delay_compensation", "delay_steps", "disturbance_observer") + tuple(
+              "delay_compensation", "delay_steps", "delay_margin", "disturbance_observer") + tuple(
     s.name for s in REALTIME_PARAMS) + tuple(
     s.name for s in CONTROLLER_PARAMS if s.name.startswith("model."))
 _CORE = tuple(s.name for s in CONTROLLER_PARAMS)
@@ -153,6 +154,8 @@ class ControllerNode(LifecycleNode):
         self.events: dict[str, int] = {"time_resets": 0, "memory_resets": 0, "faults": 0}
         self.compute_ns = np.zeros(4096, dtype=np.int64)
         self.realtime_applied: dict[str, str] = {}
+        self.delay: DelayEstimator | None = None
+        self.delay_counts = np.zeros(8, dtype=np.int64)
         self.deadline_misses = 0
         self.skipped_states = 0
         self.latest_state: JointState | None = None
@@ -176,7 +179,9 @@ class ControllerNode(LifecycleNode):
         except ParameterError as exc:
             self.get_logger().error(f"configure failed: {exc}")
             return _FAILURE
-        self.lead_ns = round(self.ctl.lead_time * 1e9)
+        self.delay = (DelayEstimator(self.dt, self.p["delay_steps"], self.p["delay_margin"])
+                      if self.p["delay_compensation"] == "adaptive" else None)
+        self.delay_counts = np.zeros(8, dtype=np.int64)
         self._skip_bound = max(2, int(self.p["time_jump_threshold"] / self.dt))
         self.state_map = ros_io.JointMap(self.joints, ros_io.STATE_TOPIC)
         self.signal_names = [f"{g}/{j}" for g in ("q_d", "dq_d") + tuple(self.ctl.signal_groups)
@@ -388,9 +393,10 @@ class ControllerNode(LifecycleNode):
         if not (self.active and self.enabled) or self.estop or self.fault is not None:
             self._send(stamp, self.ctl.safety.safe(x), safe=True)
             return
+        lead = self._schedule(stamp)
         try:
             ref = self.reference.sample(stamp)
-            ahead = self.reference.sample(stamp + self.lead_ns) if self.lead_ns else ref
+            ahead = self.reference.sample(stamp + lead) if lead else ref
         except InputError as exc:
             self._reject("no reference", str(exc))
             self.reference_lost = True
@@ -410,6 +416,8 @@ class ControllerNode(LifecycleNode):
         self._send(stamp, u)
         elapsed = time.perf_counter_ns() - t0
         self.compute_ns[self.steps % len(self.compute_ns)] = elapsed
+        if self.delay is not None:
+            self.delay.computed(elapsed)
         if elapsed > self.dt * 1e9:
             self.deadline_misses += 1
         if self.steps == 0:
@@ -422,6 +430,19 @@ class ControllerNode(LifecycleNode):
             vals[2 * n:] = self.ctl.signals.ravel()
             self.pub_internals.publish(ros_io.fill_joint_state(self._internals_msg, stamp,
                                                                position=vals.tolist()))
+
+    def _schedule(self, stamp: int) -> int:
+        """The delay compensated for this state [ns]: none, delay_steps, or (adaptive) the
+        periods until the update after the command's expected arrival; the predictor is told
+        the state's stamp, so that skipped states and a changing delay are accounted for."""
+        predictor = self.ctl.predictor
+        if predictor is None:
+            return 0
+        steps = (self.p["delay_steps"] if self.delay is None
+                 else self.delay.steps(stamp, time.monotonic_ns()))
+        predictor.schedule(stamp, steps)
+        self.delay_counts[min(predictor.ahead, len(self.delay_counts)) - 1] += 1
+        return predictor.ahead * self.dt_ns
 
     def _time_ok(self, stamp: int) -> bool:
         """False for a small step back in time (rejected); a jump by more than
@@ -518,6 +539,8 @@ class ControllerNode(LifecycleNode):
 
     def reset_memory(self, why: str) -> None:
         self.ctl.reset()
+        if self.delay is not None:
+            self.delay.reset()
         self.events["memory_resets"] += 1
         self.get_logger().info(f"controller memory reset ({why})")
 
@@ -569,6 +592,10 @@ class ControllerNode(LifecycleNode):
                                   "limits": self.ctl.safety.count_table()}
         if self.realtime_applied:
             out["realtime"] = dict(self.realtime_applied)
+        if self.ctl.predictor is not None:
+            out["predicted_delay_steps"] = {
+                (f"{i + 1}" if i + 1 < len(self.delay_counts) else f">={i + 1}"): int(n)
+                for i, n in enumerate(self.delay_counts) if n}
         if self.fault is not None:
             out["fault"] = self.fault
         if n:
