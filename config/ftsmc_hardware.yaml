@@ -18,7 +18,8 @@ exo_controller:
     velocity_limit: [8.0, 12.0]    # rad/s
     safe_torque: zero              # zero | damping
     state_timeout: 0.05            # s, real time only
-    delay_compensation: predict    # the law answers the state one period ahead (README "On hardware")
+    delay_compensation: adaptive   # the law answers the state its command will act on: one period
+                                   # ahead, more when the answer is late (README "On hardware")
     delay_steps: 1
     recovery: manual               # after stale states or an e-stop: resume only on ~/enable true
     # Real-time execution of the loop's thread (README "Real-time execution"), as

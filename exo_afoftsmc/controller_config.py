@@ -75,8 +75,9 @@ CONTROLLER_PARAMS = [
     ParamSpec("delay_compensation", "none", "none | predict | adaptive: compute the law on the "
               "state predicted over the delay with the nominal model and the commands sent (for "
               "the one-sample delay of real hardware; the paper's configs use none); predict: "
-              "delay_steps periods for every state; adaptive (node): per state, the update that "
-              "follows the command's expected arrival (at least delay_steps; offline = predict)",
+              "delay_steps periods for every state; adaptive (node in real time): per state, the "
+              "update that follows the command's expected arrival (at least delay_steps; offline "
+              "and in simulated time = predict)",
               choices=DELAY_COMPENSATIONS),
     ParamSpec("delay_steps", 1, "delay_compensation predict: control periods of delay to "
               "predict over (1 = a command applied from the next update); adaptive: the least",

@@ -179,8 +179,9 @@ class ControllerNode(LifecycleNode):
         except ParameterError as exc:
             self.get_logger().error(f"configure failed: {exc}")
             return _FAILURE
+        # adaptive needs the wall clock: in simulated time (lockstep, deterministic) it is predict
         self.delay = (DelayEstimator(self.dt, self.p["delay_steps"], self.p["delay_margin"])
-                      if self.p["delay_compensation"] == "adaptive" else None)
+                      if self.p["delay_compensation"] == "adaptive" and self.realtime else None)
         self.delay_counts = np.zeros(8, dtype=np.int64)
         self._skip_bound = max(2, int(self.p["time_jump_threshold"] / self.dt))
         self.state_map = ros_io.JointMap(self.joints, ros_io.STATE_TOPIC)

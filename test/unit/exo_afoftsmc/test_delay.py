@@ -40,7 +40,7 @@ def test_the_paper_configs_keep_no_compensation():
         assert scenario.controller["delay_compensation"] == "none"
         assert build_controller(scenario.core("controller")).lead_time == 0.0
         hardware = load_scenario(f"{law}_hardware", "mismatch_offset")
-        assert hardware.controller["delay_compensation"] == "predict"
+        assert hardware.controller["delay_compensation"] == "adaptive"
 
 
 def _late_rmse(law: str, compensation: str, delay: int) -> float:
