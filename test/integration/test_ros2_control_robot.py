@@ -150,7 +150,10 @@ def test_controller_starts_at_once_and_tracks_the_robot_for_10_s(robot, tmp_path
         started = float(first.group(1)) - float(got_ref.group(1))
         probe.spin_until(lambda: probe.commands, 30, "the first command at the robot")
         print(f"{law}: first command {started:.3f} s after the reference arrived")
-        assert started < 2.0
+        # Only discovery stands between the two (0.4-2 s here; unicast LOCALHOST discovery is
+        # the slow part): a controller that waited for a consumer of its own topics would wait
+        # forever, nobody here subscribes to them but the probe.
+        assert started < 10.0
         start_ns = int(wait_for_line(ctl, r"trajectory starts at the state stamped (\d+) ns").group(1))
         probe.spin_for(10.0)
         assert ctl.poll() is None, read_log(ctl)
