@@ -44,8 +44,10 @@ from common import (BENCH, PYTHON, REPO, Section, bench_domain, children, fmt, l
 SECTIONS = ("laws", "offline", "controller", "lockstep", "composed", "realtime", "robot",
             "recorder", "analyzer")
 #: The core hot-path files this benchmark work may edit (``--before`` takes them from REV).
+#: (exo_reference/gait.py left the list when the gait-file work changed its interface: a
+#: ``--before`` older than that would mix two versions.)
 HOT_PATH = ("exo_afoftsmc/sliding_mode.py", "exo_afoftsmc/fractional.py",
-            "exo_plant_sim/dynamics.py", "exo_reference/trajectory.py", "exo_reference/gait.py",
+            "exo_plant_sim/dynamics.py", "exo_reference/trajectory.py",
             "exo_afoftsmc/controller_node.py", "exo_afoftsmc/ros_io.py", "exo_afoftsmc/safety.py")
 PACKAGES = ("exo_afoftsmc", "exo_plant_sim", "exo_reference", "config")
 #: Middleware deliveries (one publish reaching one subscriber) per lockstep step, 4 processes.
