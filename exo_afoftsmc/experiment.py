@@ -137,15 +137,6 @@ class Runner:
         self.procs.append(proc)
         return proc
 
-    def wait_for(self, proc: Proc, pattern: str, timeout: float = START_TIMEOUT_S) -> None:
-        regex = re.compile(pattern)
-        deadline = time.monotonic() + timeout
-        while not regex.search(proc.log.read_text(errors="replace") if proc.log.exists() else ""):
-            self.check_alive()
-            if time.monotonic() > deadline:
-                raise ExperimentError(f"{proc.role} did not get ready within {timeout:.0f} s:\n{proc.tail()}")
-            time.sleep(0.05)
-
     def check_alive(self, except_role: str | None = None) -> None:
         for p in self.procs:
             if p.role != except_role and p.popen.poll() is not None:
@@ -157,8 +148,10 @@ class Runner:
         if spec.record:
             if spec.bag.exists():
                 raise ExperimentError(f"{spec.bag} exists already: choose another --output")
-            rec = self.start("recorder")
-            self.wait_for(rec, r"recording to")
+            # Started with the others, not awaited: the controller answers no state before a
+            # recorder is matched on all its outputs (recorders: 1), nor does the plant start
+            # before it subscribes (min_subscribers, clock_subscribers).
+            self.start("recorder")
         self.start("reference")
         self.start("controller")
         plant = self.start("plant")
@@ -171,8 +164,15 @@ class Runner:
 
     def follow(self, plant: Proc) -> None:
         last = ""
+        deadline, started = time.monotonic() + START_TIMEOUT_S, False
         while plant.popen.poll() is None:
             self.check_alive(except_role="plant")
+            if not started:
+                started = "starting at" in plant.log.read_text(errors="replace")
+                if not started and time.monotonic() > deadline:
+                    tails = "\n".join(f"--- {p.role}:\n{p.tail()}" for p in self.procs)
+                    raise ExperimentError(f"the plant did not start within {START_TIMEOUT_S:.0f} s "
+                                          f"(it waits for its subscribers):\n{tails}")
             if self.show_progress:
                 found = _PROGRESS.findall(plant.log.read_text(errors="replace"))
                 if found and found[-1][0] != last:

@@ -212,9 +212,15 @@ class DiscreteModel:
         return self._terms(x)
 
     def predict(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """x(k+1) of the nominal model without disturbance (eq 8 with d = 0)."""
+        """x(k+1) of the nominal model without disturbance (eq 8 with d = 0); M_b⁻¹ u of the
+        symmetric 2×2 M_b written out (a tenth of a LAPACK solve's time, per predicted period)."""
         f, mb = self.terms(x)
-        return f + np.concatenate([np.zeros(2), self.dt * np.linalg.solve(mb, u)])
+        (m11, m12), (_, m22) = mb.tolist()
+        u1, u2 = float(u[0]), float(u[1])
+        scale = self.dt / (m11 * m22 - m12 * m12)
+        f[2] += scale * (m22 * u1 - m12 * u2)
+        f[3] += scale * (m11 * u2 - m12 * u1)
+        return f
 
     def _euler(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Explicit Euler: f = [q + T q̇; q̇ − T M⁻¹(C q̇ + G)], M_b = M(q)."""
