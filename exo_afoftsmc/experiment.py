@@ -41,6 +41,9 @@ NODES = {  # role -> (module, node name)
     "plant": ("exo_plant_sim.node", "exo_plant_sim"),
 }
 START_TIMEOUT_S = 60.0
+#: The two loops of a real-time run get controller_manager's real-time options (one warning
+#: each and normal scheduling where not permitted; -p overrides them).
+REALTIME_LOOPS = ("thread_priority:=50", "lock_memory:=true", "gc:=freeze")
 STOP_TIMEOUT_S = 20.0
 _PROGRESS = re.compile(r"progress: ([0-9.]+) s of ([0-9.]+) s")
 
@@ -103,6 +106,8 @@ def _ros_args(role: str, spec: RunSpec) -> list[str]:
             args += ["-p", f"duration:={spec.duration}"]
     if role in ("reference", "controller", "recorder"):
         args += ["-p", f"use_sim_time:={'true' if sim else 'false'}"]
+    if not sim and role in ("controller", "plant"):
+        args += [a for opt in REALTIME_LOOPS for a in ("-p", opt)]
     for item in spec.overrides.get(role, []):
         args += ["-p", item]
     return args

@@ -116,6 +116,9 @@ def test_realtime_mode_applies_a_command_from_the_tick_after_its_state(tmp_path,
     proc = run_experiment(tmp_path, "csmc", "mismatch", ros_domain, "--time-mode", "realtime",
                           "--duration", "2.0")
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    for role in ("plant", "controller"):       # exo_experiment's real-time loops run SCHED_FIFO
+        log = read_log(tmp_path / "logs" / "csmc_mismatch" / f"{role}.log")
+        assert "real-time options: {'thread_priority': 'SCHED_FIFO 50'" in log, role
     bag = read_bag(tmp_path / "csmc_mismatch")
     states, commands = bag["/joint_states"], bag["/exo_controller/effort_command"]
     answer = {int(k): tuple(m.effort) for k, (_, m) in zip(stamps(commands) // T_NS, commands)}
