@@ -412,6 +412,10 @@ class Bench:
                  worst_rtf >= 3.0)
         s.target("lockstep per-step cost ≤ 1.5× ping-pong floor",
                  f"{fmt(worst_ratio, 2)}× (worst law)", worst_ratio <= 1.5)
+        s.target("issue 13: lockstep RTF ≥ 2 (4 processes)", f"{fmt(worst_rtf, 2)} (worst law)",
+                 worst_rtf >= 2.0)
+        s.target("issue 13: lockstep per-step cost ≤ 3× ping-pong floor",
+                 f"{fmt(worst_ratio, 2)}× (worst law)", worst_ratio <= 3.0)
         ctl = main[0].get("controller_stats", {})
         if ctl:
             s.text(f"The controller's own compute per state (its `stats` log line, "
@@ -464,6 +468,7 @@ class Bench:
         best = runs[0]["rtf"]
         s.target("composed RTF ≥ 10", f"{fmt(best, 2)} without recorder, "
                  f"{fmt(runs[1]['rtf'], 2)} with", best >= 10.0)
+        s.target("issue 13: composed RTF ≥ 5", f"{fmt(best, 2)} without recorder", best >= 5.0)
         self.close(s)
 
     # ---------------------------------------------------------- realtime
@@ -541,6 +546,9 @@ class Bench:
                  f"{miss * 100:.3f} % ({law}{', stopped early' if failed else ''}"
                  f"{'; ' + others if others else ''}; bare 1 kHz timer alone "
                  f"{probe_rate * 100:.3f} %)", miss <= 0.001 and not failed)
+        s.target("issue 13: real time, 4 processes: ≤ 1 % missed periods",
+                 f"{miss * 100:.3f} % ({law}; bare timer {probe_rate * 100:.3f} %)",
+                 miss <= 0.01 and not failed)
         self.close(s)
 
     # ---------------------------------------------------------- controller path, robot
