@@ -600,8 +600,8 @@ class ControllerNode(LifecycleNode):
         if self.fault is not None:
             out["fault"] = self.fault
         if n:
-            out.update(compute_us_median=round(float(np.median(us)), 1),
-                       compute_us_p99=round(float(np.percentile(us, 99)), 1),
+            p50, p99 = np.percentile(us, [50, 99])       # one sort, not two (1 Hz, in the loop's thread)
+            out.update(compute_us_median=round(float(p50), 1), compute_us_p99=round(float(p99), 1),
                        compute_us_max=round(float(us.max()), 1))
         return out
 
