@@ -61,6 +61,8 @@ ABLATIONS = (
      ("reference:use_sim_time=false", "plant:clock_subscribers=2")),
     ("controller publish_internals=false", ("controller:publish_internals=false",)),
 )
+#: the controller's final zero torque on stopping is published this many times (controller_node)
+FINAL_SENDS = 3
 CORE_LAWS = ("csmc", "ftsmc", "afoftsmc L=100", "afoftsmc L=1000", "afoftsmc L=3000")
 
 
@@ -750,7 +752,9 @@ def _lossless(r: dict) -> str:
     need = ("/joint_states", "/exo_controller/effort_command", "/exo_controller/internals")
     if "publish_internals=false" in r.get("what", ""):
         need = need[:2]
-    ok = all(rec.get(t) == r["steps"] for t in need)
+    # every step's message; the effort command also has the final zero torque, sent 3 times
+    want = {t: r["steps"] + (FINAL_SENDS if t == "/exo_controller/effort_command" else 0) for t in need}
+    ok = all(rec.get(t) == want[t] for t in need)
     return "yes" if ok else "**no**: " + ", ".join(f"{t} {rec.get(t)}" for t in need)
 
 
