@@ -139,3 +139,16 @@ def apply(config: RealtimeConfig) -> tuple[dict[str, str], list[str]]:
         gc.freeze()
         applied["gc"] = f"frozen ({gc.get_freeze_count()} objects)"
     return applied, warnings
+
+
+def restore() -> None:
+    """Normal scheduling and an unfrozen heap again, before the node is torn down: the
+    middleware's shutdown (its threads joining, its objects freed) then runs as it was written
+    to, not under a SCHED_FIFO thread that preempts its own helper threads."""
+    if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+        try:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
+    if gc.get_freeze_count():
+        gc.unfreeze()

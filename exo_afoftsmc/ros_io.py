@@ -23,6 +23,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from exo_afoftsmc import realtime
 from exo_afoftsmc.errors import ExoError, InputError, ParameterError
 from exo_afoftsmc.param_spec import ParamSpec
 
@@ -408,6 +409,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
             close = getattr(node, "close", None)
             if close is not None:
                 close()
+            realtime.restore()
             node.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown()

@@ -81,3 +81,17 @@ def test_without_privileges_each_option_falls_back_with_one_warning():
     assert len(out["warnings"]) == 2
     assert "thread_priority 20: SCHED_FIFO refused" in out["warnings"][0]
     assert "lock_memory: mlockall refused" in out["warnings"][1]
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO needs root here")
+def test_restore_returns_to_normal_scheduling_and_an_unfrozen_heap():
+    proc = subprocess.run([sys.executable, "-c", """
+import gc, os
+from exo_afoftsmc.realtime import RealtimeConfig, apply, restore
+apply(RealtimeConfig(thread_priority=20, gc="freeze"))
+assert os.sched_getscheduler(0) == os.SCHED_FIFO and gc.get_freeze_count() > 0
+restore()
+print(os.sched_getscheduler(0), gc.get_freeze_count())
+"""], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == [str(os.SCHED_OTHER), "0"]
