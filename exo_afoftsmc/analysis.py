@@ -12,6 +12,12 @@ messages of one layout (same names, same array lengths) with a few numpy operati
 at 1 kHz holds some 180 000 JointStates, too many to deserialise one by one in the time an
 interactive tool should take. Other types (trajectory, diagnostics, Float64MultiArray) are few
 or only a fallback and go through the rosbags typestore.
+
+When the bag has the reference's session topic ``/exo_reference/mode`` (one DiagnosticArray per
+transition of its standing/starting/walking/stopping state machine, stamped with the time of the
+transition), :attr:`Run.modes` lists the transitions; :func:`step_modes`, :func:`mode_intervals`
+and :func:`mode_metrics` give the mode of every step, the intervals of one mode and the metrics
+per mode. The figures mark each transition.
 """
 from __future__ import annotations
 
@@ -26,12 +32,14 @@ import yaml
 
 from exo_afoftsmc import bag_io
 from exo_afoftsmc.errors import BagError, ExoError, InputError
-from exo_afoftsmc.metrics import JointMetrics, joint_metrics
+from exo_afoftsmc.metrics import (JointMetrics, band_fraction, joint_metrics, mae, mte, rmse,
+                                   settle_time)
 
 __all__ = [
-    "COMMAND_TOPIC", "DIAGNOSTICS_TOPIC", "GROUP_COMMAND_TOPIC", "INTERNALS_TOPIC",
-    "REFERENCE_TOPIC", "STATE_TOPIC", "FIGURE_FILES", "JointStateBlock", "Run",
-    "decode_joint_states", "load_run", "run_labels", "run_metrics", "write_figures",
+    "COMMAND_TOPIC", "DIAGNOSTICS_TOPIC", "GROUP_COMMAND_TOPIC", "INTERNALS_TOPIC", "MODE_TOPIC",
+    "REFERENCE_TOPIC", "STATE_TOPIC", "FIGURE_FILES", "MODES", "SESSION_STATUS", "UNKNOWN_MODE",
+    "JointStateBlock", "ModeChange", "ModeInterval", "Run", "decode_joint_states", "load_run",
+    "mode_intervals", "mode_metrics", "run_labels", "run_metrics", "step_modes", "write_figures",
 ]
 
 STATE_TOPIC = "/joint_states"
@@ -40,7 +48,9 @@ GROUP_COMMAND_TOPIC = "/effort_controller/commands"
 INTERNALS_TOPIC = "/exo_controller/internals"
 REFERENCE_TOPIC = "/exo_reference/joint_trajectory"
 DIAGNOSTICS_TOPIC = "/diagnostics"
+MODE_TOPIC = "/exo_reference/mode"
 CONTROLLER_STATUS = "exo_controller: loop"
+SESSION_STATUS = "exo_reference: session"
 SIDECAR_FILE = "run.yaml"
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -57,11 +67,21 @@ FIGURE_FILES = {
     "adaptive_gain": "fig_adaptive_gain.png",
 }
 
+#: The modes of the reference's session state machine, in their usual order.
+MODES = ("standing", "starting", "walking", "stopping")
+#: The mode of the steps before the first recorded transition.
+UNKNOWN_MODE = "unknown"
+
 _NS = 1_000_000_000
+_MODE_TEXTS = ("mode", "previous", "reason")
+_MODE_NUMBERS = ("gait_time", "cadence", "rom", "step_height")
+_LEVEL_OK = 0
 _ENCAPSULATIONS = {b"\x00\x01": "<", b"\x00\x00": ">"}
 _FIELDS = ("position", "velocity", "effort")
 _MAX_LAYOUTS_PER_LENGTH = 16
 _PLOT_BUCKETS = 1500
+_MODE_SHADES = {"standing": "0.55", "starting": "tab:green", "stopping": "tab:orange"}
+_OTHER_MODE_SHADE = "tab:purple"
 
 
 # --------------------------------------------------------------------------- CDR of JointState
@@ -301,6 +321,55 @@ def _stamp_gaps(stamps: np.ndarray, step_ns: int) -> dict[str, int]:
 
 # --------------------------------------------------------------------------- the run
 
+@dataclass(frozen=True)
+class ModeChange:
+    """One transition of the reference's session state machine, read from :data:`MODE_TOPIC`.
+
+    ``stamp_ns`` is the message's header.stamp (the time of the transition, in the time base of
+    the state stamps); ``t`` the same on the run's ``t`` axis [s], i.e. relative to the first
+    analysed step. It is negative for a transition before that step (kept, not clamped: its mode
+    holds for the steps that follow until the next transition). ``forced`` is True when the
+    status level is not OK (an e-stop or a controller fault forced the transition).
+    ``gait_time`` [s since the gait's start], ``cadence``, ``rom`` and ``step_height`` are the
+    values the reference reported with it.
+    """
+
+    stamp_ns: int
+    t: float
+    mode: str
+    previous: str
+    reason: str
+    forced: bool
+    gait_time: float
+    cadence: float
+    rom: float
+    step_height: float
+
+
+@dataclass(frozen=True)
+class ModeInterval:
+    """A maximal stretch of consecutive analysed steps in one mode: rows ``start`` to ``stop − 1``.
+
+    ``t_start`` is the ``t`` of its first step, ``t_end`` that of its last step plus one control
+    period (so an interval of one step lasts T).
+    """
+
+    mode: str
+    start: int
+    stop: int
+    t_start: float
+    t_end: float
+
+    @property
+    def steps(self) -> int:
+        return self.stop - self.start
+
+    @property
+    def duration(self) -> float:
+        """t_end − t_start [s]."""
+        return self.t_end - self.t_start
+
+
 @dataclass
 class Run:
     """One analysed run: per-step arrays over the N steps that have a state, a command and a
@@ -312,7 +381,8 @@ class Run:
     state stamped k+1; NaN where that state is missing). ``signals`` holds every internals group
     (e1, e2, s, u_eq, u_sw, u, frac, P ...) aligned to the steps (NaN where missing); ``s`` and
     ``P`` are shortcuts (None without internals). ``counts`` has message and stamp bookkeeping
-    (duplicates, gaps, missing_steps, off_grid, unanswered, no_reference ...).
+    (duplicates, gaps, missing_steps, off_grid, unanswered, no_reference ...). ``modes`` are the
+    session's mode transitions sorted by stamp (empty when the bag has no :data:`MODE_TOPIC`).
     """
 
     bag: Path
@@ -334,6 +404,7 @@ class Run:
     command_source: str = ""
     counts: dict[str, int] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    modes: tuple[ModeChange, ...] = ()
 
     @property
     def name(self) -> str:
@@ -425,6 +496,78 @@ def _controller_status(payloads: Sequence[bytes]) -> dict[str, str]:
 
 def _stamp(msg_time: Any) -> int:
     return int(msg_time.sec) * _NS + int(msg_time.nanosec)
+
+
+def _session_change(status: Any, where: str, stamp_ns: int, origin_ns: int) -> ModeChange:
+    """The transition one session status reports; BagError naming ``where`` when malformed."""
+    values = {kv.key: kv.value for kv in status.values}
+    missing = [key for key in (*_MODE_TEXTS, *_MODE_NUMBERS) if key not in values]
+    if missing:
+        raise BagError(MODE_TOPIC, f"{where} lacks the value(s) {missing}")
+    mode = values["mode"].strip()
+    if not mode:
+        raise BagError(MODE_TOPIC, f"{where} has an empty mode")
+    numbers = {}
+    for key in _MODE_NUMBERS:
+        try:
+            numbers[key] = float(values[key])
+        except ValueError:
+            raise BagError(MODE_TOPIC, f"{where}: {key} {values[key]!r} is not a number") from None
+    if not math.isfinite(numbers["gait_time"]):
+        raise BagError(MODE_TOPIC, f"{where}: gait_time {values['gait_time']!r} is not finite")
+    return ModeChange(stamp_ns=stamp_ns, t=(stamp_ns - origin_ns) * 1e-9, mode=mode,
+                      previous=values["previous"].strip(), reason=values["reason"],
+                      forced=int(status.level) != _LEVEL_OK, **numbers)
+
+
+def _mode_changes(payloads: Sequence[bytes], origin_ns: int) -> tuple[list[ModeChange], int]:
+    """Every session transition on :data:`MODE_TOPIC`, sorted by stamp (ties in arrival order),
+    and the number of messages without a session status."""
+    found: list[ModeChange] = []
+    foreign = 0
+    for i, data in enumerate(payloads):
+        msg = _deserialize(data, DIAGNOSTIC_ARRAY, MODE_TOPIC)
+        stamp = _stamp(msg.header.stamp)
+        where = f"message {i} (stamp {stamp / _NS:.9f} s)"
+        sessions = [status for status in msg.status if status.name == SESSION_STATUS]
+        foreign += not sessions
+        found += [_session_change(status, where, stamp, origin_ns) for status in sessions]
+    found.sort(key=lambda change: change.stamp_ns)
+    return found, foreign
+
+
+def _distinct_changes(found: Sequence[ModeChange]) -> list[ModeChange]:
+    """The first of each (stamp, mode): a re-delivered latched message is one transition."""
+    seen: set[tuple[int, str]] = set()
+    changes = []
+    for change in found:
+        if (change.stamp_ns, change.mode) not in seen:
+            seen.add((change.stamp_ns, change.mode))
+            changes.append(change)
+    return changes
+
+
+def _mode_warnings(changes: Sequence[ModeChange], foreign: int, last_ns: int) -> list[str]:
+    """What looks wrong in the transitions: foreign messages, unknown names, a broken chain,
+    every transition after the last step (another time base)."""
+    warnings = []
+    if foreign:
+        warnings.append(f"{foreign} message(s) on {MODE_TOPIC} without a '{SESSION_STATUS}' "
+                        "status ignored")
+    unknown = sorted({c.mode for c in changes} - set(MODES))
+    if unknown:
+        warnings.append(f"{MODE_TOPIC}: unknown mode(s) {unknown} kept as they are "
+                        f"(known: {', '.join(MODES)})")
+    broken = [(a, b) for a, b in zip(changes, changes[1:]) if b.previous != a.mode]
+    if broken:
+        a, b = broken[0]
+        warnings.append(f"{MODE_TOPIC}: {len(broken)} transition(s) whose previous mode is not "
+                        f"the one recorded before (first at t = {b.t:.3f} s: previous "
+                        f"'{b.previous}', recorded '{a.mode}'): transitions may be missing")
+    if changes and changes[0].stamp_ns > last_ns:
+        warnings.append(f"{MODE_TOPIC}: every transition is after the last analysed step (first "
+                        f"at t = {changes[0].t:.3f} s): are its stamps in the states' time base?")
+    return warnings
 
 
 def _trajectory_sampler(payloads: Sequence[bytes], joints: Sequence[str], dt: float) -> Any:
@@ -575,12 +718,13 @@ def _load(path: Path, joints_arg: Sequence[str] | None, dt_arg: float | None) ->
                              f"nor {GROUP_COMMAND_TOPIC} has messages)")
     for topic, msgtype in ((COMMAND_TOPIC, JOINT_STATE), (GROUP_COMMAND_TOPIC, FLOAT64_ARRAY),
                            (INTERNALS_TOPIC, JOINT_STATE), (REFERENCE_TOPIC, TRAJECTORY),
-                           (DIAGNOSTICS_TOPIC, DIAGNOSTIC_ARRAY)):
+                           (DIAGNOSTICS_TOPIC, DIAGNOSTIC_ARRAY), (MODE_TOPIC, DIAGNOSTIC_ARRAY)):
         if topic in present:
             _require_type(info, topic, msgtype)
     wanted = [STATE_TOPIC]
     wanted += [COMMAND_TOPIC] if has_cmd else [GROUP_COMMAND_TOPIC]
-    wanted += [t for t in (INTERNALS_TOPIC, REFERENCE_TOPIC, DIAGNOSTICS_TOPIC) if t in present]
+    wanted += [t for t in (INTERNALS_TOPIC, REFERENCE_TOPIC, DIAGNOSTICS_TOPIC, MODE_TOPIC)
+               if t in present]
     messages = _collect(path, wanted)
 
     state_blocks = decode_joint_states([m.data for m in messages[STATE_TOPIC]], STATE_TOPIC)
@@ -683,6 +827,14 @@ def _load(path: Path, joints_arg: Sequence[str] | None, dt_arg: float | None) ->
 
     diagnostics = _controller_status([m.data for m in messages.get(DIAGNOSTICS_TOPIC, [])])
     controller = _controller_name(diagnostics, metadata, signals, warnings)
+    kept_ns = states.stamp_ns[keep]
+    modes: list[ModeChange] = []
+    if messages.get(MODE_TOPIC):
+        found, foreign = _mode_changes([m.data for m in messages[MODE_TOPIC]], int(kept_ns[0]))
+        modes = _distinct_changes(found)
+        counts.update(mode_messages=len(messages[MODE_TOPIC]),
+                      mode_duplicates=len(found) - len(modes))
+        warnings += _mode_warnings(modes, foreign, int(kept_ns[-1]))
     for key, label in (("state_duplicates", "duplicate states (same stamp) dropped"),
                        ("gaps", "gaps in the state stamps"),
                        ("off_grid", "state stamps off the k·T grid"),
@@ -693,11 +845,11 @@ def _load(path: Path, joints_arg: Sequence[str] | None, dt_arg: float | None) ->
 
     return Run(
         bag=root, controller=controller, joints=tuple(joints), dt=step_ns * 1e-9,
-        stamp_ns=states.stamp_ns[keep], q=states.values[keep], dq=dq[keep],
+        stamp_ns=kept_ns, q=states.values[keep], dq=dq[keep],
         q_d=q_d[keep], dq_d=dq_d[keep], u_cmd=u_cmd[keep], u_applied=u_applied[keep],
         signals={g: v[keep] for g, v in signals.items()}, case=_case_name(metadata),
         metadata=metadata, diagnostics=diagnostics, reference_source="+".join(sources),
-        command_source=command_source, counts=counts, warnings=warnings)
+        command_source=command_source, counts=counts, warnings=warnings, modes=tuple(modes))
 
 
 def _finite_positive(value: Any) -> bool:
@@ -737,6 +889,73 @@ def run_metrics(run: Run, error_band: float = 0.01, sliding_band: float = 0.01
     if run.steps == 0:
         raise InputError(str(run.bag), "the run has no steps")
     return joint_metrics(run.t, run.e1, run.u_cmd, run.s, error_band, sliding_band)
+
+
+def step_modes(run: Run) -> np.ndarray:
+    """The mode of each analysed step (N,): that of the last transition stamped at or before
+    the step's state stamp; :data:`UNKNOWN_MODE` before the first transition (every step of a
+    run without modes)."""
+    labels = np.array([UNKNOWN_MODE, *(c.mode for c in run.modes)], dtype=str)
+    stamps = np.fromiter((c.stamp_ns for c in run.modes), np.int64, count=len(run.modes))
+    return labels[np.searchsorted(stamps, run.stamp_ns, side="right")]
+
+
+def mode_intervals(run: Run) -> tuple[ModeInterval, ...]:
+    """The run's steps cut into maximal stretches of one mode (see :func:`step_modes`), in
+    order. Consecutive transitions to the same mode make one interval; a mode that no analysed
+    step falls in has none."""
+    modes = step_modes(run)
+    if modes.size == 0:
+        return ()
+    edges = np.flatnonzero(modes[1:] != modes[:-1]) + 1
+    starts, stops = np.r_[0, edges], np.r_[edges, modes.size]
+    t = run.t
+    return tuple(ModeInterval(str(modes[a]), int(a), int(b), float(t[a]), float(t[b - 1] + run.dt))
+                 for a, b in zip(starts, stops))
+
+
+def _pooled_metrics(run: Run, intervals: Sequence[ModeInterval], error_band: float,
+                    sliding_band: float) -> list[JointMetrics]:
+    """:func:`run_metrics` over the steps of ``intervals`` together.
+
+    Point-wise metrics (RMSE, MAE, MTE, RMS and peak torque, sliding band) are over all their
+    steps. Chattering is the torque's total variation within each interval (never across the
+    jump between two intervals) over the sum of their durations. Settle time is the worst
+    interval's: the longest time from an interval's first step until |e1| stays below
+    ``error_band`` to its end (inf if some interval ends outside the band).
+    """
+    rows = np.concatenate([np.arange(i.start, i.stop) for i in intervals])
+    e, u = run.e1[rows], run.u_cmd[rows]
+    t = run.t
+    variation = sum(np.sum(np.abs(np.diff(run.u_cmd[i.start:i.stop], axis=0)), axis=0)
+                    for i in intervals)
+    duration = sum(i.duration for i in intervals)
+    settle = np.max([settle_time(t[i.start:i.stop] - i.t_start, run.e1[i.start:i.stop],
+                                 error_band) for i in intervals], axis=0)
+    sliding = (band_fraction(run.s[rows], sliding_band) if run.s is not None
+               else np.full(e.shape[1], np.nan))
+    cols = [rmse(e), mae(e), mte(e), rmse(u), mte(u), variation / duration, settle, sliding]
+    return [JointMetrics(*(float(c[j]) for c in cols)) for j in range(e.shape[1])]
+
+
+def mode_metrics(run: Run, error_band: float = 0.01, sliding_band: float = 0.01
+                 ) -> dict[str, list[JointMetrics]]:
+    """Per mode, in the order the modes first occur in the run, the metrics per joint of
+    :func:`run_metrics` over that mode's steps, all its intervals pooled.
+
+    Chattering and settle time need contiguous time: they are taken within each interval and
+    combined (see :func:`mode_intervals`; chattering = total variation inside the intervals over
+    their total duration, settle time = the longest over the intervals, measured from each
+    interval's first step). Steps before the first transition form the mode
+    :data:`UNKNOWN_MODE` (a run without modes has only that one).
+    """
+    if run.steps == 0:
+        raise InputError(str(run.bag), "the run has no steps")
+    by_mode: dict[str, list[ModeInterval]] = {}
+    for interval in mode_intervals(run):
+        by_mode.setdefault(interval.mode, []).append(interval)
+    return {mode: _pooled_metrics(run, intervals, error_band, sliding_band)
+            for mode, intervals in by_mode.items()}
 
 
 def run_labels(runs: Sequence[Run]) -> list[str]:
@@ -787,7 +1006,60 @@ def _figure(joints: Sequence[str], title: str) -> tuple[Any, Any]:
     return fig, axes
 
 
-def _save(fig: Any, axes: Any, path: Path) -> Path:
+@dataclass(frozen=True)
+class _ModeMarks:
+    """What the time-series figures draw of the runs' modes: a vertical line per transition
+    (t, forced), a label per new mode (t, mode), a light span per non-walking interval."""
+
+    lines: tuple[tuple[float, bool], ...] = ()
+    labels: tuple[tuple[float, str], ...] = ()
+    spans: tuple[tuple[float, float, str], ...] = ()
+
+
+def _mode_marks(runs: Sequence[Run]) -> _ModeMarks:
+    """The marks of every run's transitions inside its plotted time, the same ones drawn once.
+
+    A run whose first step is in a mode entered before it (a transition at negative t) gets
+    that mode's label at its first step, without a line.
+    """
+    lines: dict[float, bool] = {}
+    labels: dict[tuple[float, str], None] = {}
+    spans: dict[tuple[float, float, str], None] = {}
+    for run in runs:
+        if not run.modes or run.steps == 0:
+            continue
+        intervals = mode_intervals(run)
+        lo, hi = intervals[0].t_start, intervals[-1].t_end
+        before = [c for c in run.modes if c.stamp_ns <= run.stamp_ns[0]]
+        if before and before[-1].t < lo:
+            labels[(round(lo, 6), before[-1].mode)] = None
+        for change in run.modes:
+            if lo <= change.t <= hi:
+                at = round(change.t, 6)
+                lines[at] = lines.get(at, False) or change.forced
+                labels[(at, change.mode)] = None
+        for i in intervals:
+            if i.mode not in ("walking", UNKNOWN_MODE):
+                spans[(round(i.t_start, 6), round(i.t_end, 6), i.mode)] = None
+    return _ModeMarks(tuple(lines.items()), tuple(labels), tuple(spans))
+
+
+def _draw_mode_marks(axes: Any, marks: _ModeMarks) -> None:
+    for ax in axes:
+        for start, end, mode in marks.spans:
+            ax.axvspan(start, end, color=_MODE_SHADES.get(mode, _OTHER_MODE_SHADE), alpha=0.1,
+                       linewidth=0, zorder=0)
+        for t, forced in marks.lines:
+            ax.axvline(t, color="tab:red" if forced else "0.3", linewidth=0.6, linestyle=":",
+                       zorder=1)
+    top = axes[0]
+    for t, mode in marks.labels:
+        top.text(t, 0.97, f" {mode}", transform=top.get_xaxis_transform(), rotation=90,
+                 ha="left", va="top", fontsize="x-small", color="0.2", clip_on=True)
+
+
+def _save(fig: Any, axes: Any, path: Path, marks: _ModeMarks) -> Path:
+    _draw_mode_marks(axes, marks)
     for ax in axes:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize="small", loc="best")
@@ -805,7 +1077,9 @@ def write_figures(runs: Sequence[Run], out_dir: str | Path) -> list[Path]:
 
     All runs overlaid in each figure, one subplot per joint of the first run (each run's
     columns matched by joint name). ``fig6`` only when some run has the sliding variable s,
-    ``fig_adaptive_gain`` only when some run has P. Returns the files written.
+    ``fig_adaptive_gain`` only when some run has P. When runs have modes, every figure marks
+    each transition with a thin dotted line (red when forced) and the new mode's name at the
+    top of its first subplot, and shades the non-walking intervals. Returns the files written.
     """
     if not runs:
         raise InputError("write_figures", "no runs to plot")
@@ -813,6 +1087,7 @@ def write_figures(runs: Sequence[Run], out_dir: str | Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     joints = list(runs[0].joints)
     labels = run_labels(runs)
+    marks = _mode_marks(runs)
 
     def column(run: Run, values: np.ndarray | None, joint: str) -> np.ndarray | None:
         if values is None or joint not in run.joints:
@@ -834,7 +1109,7 @@ def write_figures(runs: Sequence[Run], out_dir: str | Path) -> list[Path]:
             plotted_refs.append(run)
     for ax in axes:
         ax.set_ylabel("angle (rad)")
-    written.append(_save(fig, axes, out / FIGURE_FILES["tracking"]))
+    written.append(_save(fig, axes, out / FIGURE_FILES["tracking"], marks))
 
     for key, attr, title, unit in (
             ("torque", "u_cmd", "Control inputs (commanded torque)", "torque (N·m)"),
@@ -846,7 +1121,7 @@ def write_figures(runs: Sequence[Run], out_dir: str | Path) -> list[Path]:
                     ax.plot(*_envelope(run.t, y), linewidth=0.8, label=label)
         for ax in axes:
             ax.set_ylabel(unit)
-        written.append(_save(fig, axes, out / FIGURE_FILES[key]))
+        written.append(_save(fig, axes, out / FIGURE_FILES[key], marks))
 
     if any(run.s is not None for run in runs):
         fig, axes = _figure(joints, "Sliding variables s")
@@ -856,7 +1131,7 @@ def write_figures(runs: Sequence[Run], out_dir: str | Path) -> list[Path]:
                     ax.plot(*_envelope(run.t, y), linewidth=0.8, label=label)
         for ax in axes:
             ax.set_ylabel("s (rad/s)")
-        written.append(_save(fig, axes, out / FIGURE_FILES["sliding"]))
+        written.append(_save(fig, axes, out / FIGURE_FILES["sliding"], marks))
 
     if any(run.P is not None for run in runs):
         fig, axes = _figure(joints, "Adaptive gain P = 1 − exp(−(s/ε)^(2m))")
@@ -869,5 +1144,5 @@ def write_figures(runs: Sequence[Run], out_dir: str | Path) -> list[Path]:
         for ax in axes:
             ax.set_ylabel("P (1)")
             ax.set_yscale("log")
-        written.append(_save(fig, axes, out / FIGURE_FILES["adaptive_gain"]))
+        written.append(_save(fig, axes, out / FIGURE_FILES["adaptive_gain"], marks))
     return written

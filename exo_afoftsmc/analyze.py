@@ -9,6 +9,8 @@ Per bag and side by side: RMSE, MAE, MTE per joint (the paper's Table 1), RMS an
 torque, chattering (torque total variation per second), settle time and the share of steps in
 the sliding band. Writes ``DIR/report.md``, ``DIR/metrics.csv`` and the PNG figures
 (default DIR: ``report`` beside the first bag, or ``./report`` when that is not writable).
+Bags with the reference's session modes (``/exo_reference/mode``) also get the metrics per
+mode: a "Per mode" section in the report, ``DIR/metrics_by_mode.csv`` and marked figures.
 A bag that cannot be analysed gives one error line naming it and exit status 2.
 """
 from __future__ import annotations
@@ -22,7 +24,7 @@ from typing import Sequence
 
 from exo_afoftsmc import analysis
 from exo_afoftsmc.errors import ExoError
-from exo_afoftsmc.report import write_report
+from exo_afoftsmc.report import ModeMetrics, write_report
 
 PROG = "exo_analyze"
 EXIT_BAD_INPUT = 2
@@ -79,10 +81,13 @@ def run(argv: Sequence[str] | None = None) -> int:
     try:
         runs = [analysis.load_run(bag, joints=args.joints) for bag in args.bags]
         metrics = [analysis.run_metrics(r, args.error_band, args.sliding_band) for r in runs]
+        by_mode = [analysis.mode_metrics(r, args.error_band, args.sliding_band) if r.modes
+                   else None for r in runs]
         out = args.output if args.output is not None else default_output(args.bags[0])
         figures = [] if args.no_figures else analysis.write_figures(runs, out)
         paths = write_report(runs, metrics, out, args.title, figures=figures,
-                             error_band=args.error_band, sliding_band=args.sliding_band)
+                             error_band=args.error_band, sliding_band=args.sliding_band,
+                             by_mode=by_mode)
     except ExoError as exc:
         _error(str(exc))
         return EXIT_BAD_INPUT
@@ -94,17 +99,24 @@ def run(argv: Sequence[str] | None = None) -> int:
             raise
         _error(f"internal error {type(exc).__name__}: {exc} (rerun with --traceback)")
         return EXIT_INTERNAL
-    _summary(runs, metrics)
-    print(f"{PROG}: wrote {paths['report']}, {paths['csv'].name} and {len(figures)} figure(s) "
+    _summary(runs, metrics, by_mode)
+    tables = ", ".join(paths[k].name for k in ("csv", "modes_csv") if k in paths)
+    print(f"{PROG}: wrote {paths['report']}, {tables} and {len(figures)} figure(s) "
           f"to {Path(out).resolve()}")
     return 0
 
 
-def _summary(runs: Sequence[analysis.Run], metrics: Sequence[Sequence]) -> None:
-    for label, run, joint_metrics in zip(analysis.run_labels(runs), runs, metrics):
+def _summary(runs: Sequence[analysis.Run], metrics: Sequence[Sequence],
+             by_mode: Sequence[ModeMetrics | None]) -> None:
+    for label, run, joint_metrics, modes in zip(analysis.run_labels(runs), runs, metrics,
+                                                by_mode):
         parts = ", ".join(f"{joint} RMSE {m.rmse:.4g} MAE {m.mae:.4g} MTE {m.mte:.4g} rad"
                           for joint, m in zip(run.joints, joint_metrics))
         print(f"{label}: {run.steps} steps, {parts}")
+        if modes:
+            per_mode = ", ".join(f"{mode} " + "/".join(f"{m.rmse:.4g}" for m in mode_joints)
+                                 for mode, mode_joints in modes.items())
+            print(f"  RMSE by mode ({'/'.join(run.joints)}, rad): {per_mode}")
         for warning in run.warnings:
             print(f"  warning: {warning}")
 

@@ -12,7 +12,10 @@ from exo_afoftsmc.errors import InputError
 from exo_afoftsmc.param_spec import flatten
 
 PACKAGE = "exo_afoftsmc"
-CASES = ("nominal", "mismatch", "mismatch_offset")
+#: The paper's scenarios (math.md §6), what Table 1 and the robustness study cover.
+PAPER_CASES = ("nominal", "mismatch", "mismatch_offset")
+#: Every standard case: the paper's and the scripted therapy session (issue 15).
+CASES = PAPER_CASES + ("session",)
 
 
 def _is_source_tree(root: Path) -> bool:

@@ -88,7 +88,8 @@ def _ros_args(role: str, spec: RunSpec) -> list[str]:
     sim = spec.time_mode == "lockstep"
     args: list[str] = ["--ros-args"]
     if role == "reference":
-        args += ["--params-file", str(cfg / "reference.yaml")]
+        args += ["--params-file", str(cfg / "reference.yaml"),
+                 "--params-file", str(case_file(spec.case))]
         if spec.gait:
             args += ["-p", f"gait.source:={spec.gait}"]
         if spec.duration:

@@ -72,7 +72,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence, TextIO
 import numpy as np
 
 from exo_afoftsmc.closed_loop import RunResult, run
-from exo_afoftsmc.config_files import CASES
+from exo_afoftsmc.config_files import PAPER_CASES as CASES
 from exo_afoftsmc.errors import ExoError, SimulationError
 from exo_afoftsmc.metrics import joint_metrics
 from exo_afoftsmc.offline import parse_override

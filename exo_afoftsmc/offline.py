@@ -21,7 +21,7 @@ from typing import Any, Sequence, TextIO
 
 import yaml
 
-from exo_afoftsmc.config_files import CASES
+from exo_afoftsmc.config_files import CASES, PAPER_CASES
 from exo_afoftsmc.errors import ExoError
 from exo_afoftsmc.metrics import PAPER_TABLE1, PAPER_TABLE1_FLAGS, JointMetrics
 from exo_afoftsmc.scenario import PARTS, Scenario, load_scenario
@@ -79,7 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="controllers: names of config/<name>.yaml or paths "
                              f"(default: {' '.join(CONTROLLER_TYPES)})")
     parser.add_argument("--case", nargs="+", default=["all"], metavar="CASE",
-                        help=f"cases: {' '.join(CASES)}, a path to a case YAML, or all (default)")
+                        help=f"cases: {' '.join(CASES)}, a path to a case YAML, or all (default: "
+                             f"the paper's {', '.join(PAPER_CASES)})")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="simulated seconds (default: the plant's duration, 3 s)")
     parser.add_argument("-p", dest="params", action="append", default=[], metavar="PART:NAME=VALUE",
@@ -194,7 +195,7 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None) -> int:
         for text in args.params:
             part, name, value = parse_override(text)
             overrides[part][name] = value
-        cases = list(CASES) if "all" in args.case else list(dict.fromkeys(args.case))
+        cases = list(PAPER_CASES) if "all" in args.case else list(dict.fromkeys(args.case))
         if "all" in args.case and len(args.case) > 1:
             raise UsageError("--case all cannot be combined with other cases")
         controllers = list(dict.fromkeys(args.compare))

@@ -52,8 +52,9 @@ DEFAULT_TOPICS: dict[str, str] = {
     "/clock": "rosgraph_msgs/msg/Clock",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
     "/exo/estop": "std_msgs/msg/Bool",
+    "/exo_reference/mode": "diagnostic_msgs/msg/DiagnosticArray",
 }
-LATCHED_TOPICS = frozenset({"/exo_reference/joint_trajectory", "/exo/estop"})
+LATCHED_TOPICS = frozenset({"/exo_reference/joint_trajectory", "/exo/estop", "/exo_reference/mode"})
 GRAPH_POLL_S = 0.5
 SPIN_PERIOD_S = 0.1
 DRAIN_QUIET_S = 0.3

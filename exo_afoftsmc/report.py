@@ -2,22 +2,29 @@
 
 :func:`write_report` writes ``report.md`` (runs, data quality, the paper's Table 1 beside ours,
 torque and sliding metrics, a side-by-side comparison, figure links) and ``metrics.csv`` (one row
-per run and joint, columns :data:`CSV_COLUMNS`).
+per run and joint, columns :data:`CSV_COLUMNS`). When a run has session modes (the reference's
+``/exo_reference/mode``), the report gains a "Per mode" section and ``metrics_by_mode.csv`` is
+written (one row per run, mode and joint, columns :data:`MODE_CSV_COLUMNS`).
 """
 from __future__ import annotations
 
 import csv
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
-from exo_afoftsmc.analysis import Run, run_labels
+from exo_afoftsmc.analysis import Run, mode_intervals, mode_metrics, run_labels
 from exo_afoftsmc.errors import InputError
 from exo_afoftsmc.metrics import PAPER_TABLE1, PAPER_TABLE1_FLAGS, JointMetrics
 
-__all__ = ["CSV_COLUMNS", "REPORT_FILE", "CSV_FILE", "paper_joint_index", "render_report",
-           "write_metrics_csv", "write_report"]
+__all__ = ["CSV_COLUMNS", "MODE_CSV_COLUMNS", "REPORT_FILE", "CSV_FILE", "MODES_CSV_FILE",
+           "ModeMetrics", "paper_joint_index", "render_report", "write_metrics_csv",
+           "write_mode_metrics_csv", "write_report"]
+
+#: Per mode, the metrics per joint of that mode's steps (as :func:`analysis.mode_metrics` gives).
+ModeMetrics = Mapping[str, Sequence[JointMetrics]]
 
 REPORT_FILE = "report.md"
 CSV_FILE = "metrics.csv"
@@ -25,6 +32,9 @@ METRIC_COLUMNS = ("rmse", "mae", "mte", "rms_torque", "peak_torque", "chattering
                   "settle_time", "band_fraction")
 CSV_COLUMNS = ("controller", "case", "joint", *METRIC_COLUMNS, "steps", "bag",
                "duplicates", "gaps", "missing_steps")
+MODES_CSV_FILE = "metrics_by_mode.csv"
+MODE_CSV_COLUMNS = ("controller", "case", "mode", "joint", *METRIC_COLUMNS, "steps", "bag",
+                    "duration", "intervals")
 _TABLE1 = ("rmse", "mae", "mte")
 _PAPER_JOINTS = ("hip", "knee")
 _FLAG = "†"
@@ -39,6 +49,50 @@ def _check(runs: Sequence[Run], metrics: Sequence[Sequence[JointMetrics]]) -> No
         if len(joint_metrics) != len(run.joints):
             raise InputError("report", f"{run.name}: {len(joint_metrics)} joint metrics for "
                                        f"joints {list(run.joints)}")
+
+
+@dataclass(frozen=True)
+class _Extent:
+    """How much of a run one mode covers."""
+
+    steps: int
+    duration: float
+    intervals: int
+
+
+def _extents(run: Run) -> dict[str, _Extent]:
+    out: dict[str, _Extent] = {}
+    for i in mode_intervals(run):
+        had = out.get(i.mode, _Extent(0, 0.0, 0))
+        out[i.mode] = _Extent(had.steps + i.steps, had.duration + i.duration, had.intervals + 1)
+    return out
+
+
+def _mode_metrics_of(runs: Sequence[Run], by_mode: Sequence[ModeMetrics | None] | None,
+                     error_band: float, sliding_band: float) -> list[ModeMetrics | None]:
+    """``by_mode`` checked against the runs, or computed with the bands when None."""
+    if by_mode is None:
+        return [mode_metrics(r, error_band, sliding_band) if r.modes else None for r in runs]
+    return _checked_modes(runs, by_mode)
+
+
+def _checked_modes(runs: Sequence[Run], by_mode: Sequence[ModeMetrics | None]
+                   ) -> list[ModeMetrics | None]:
+    """``by_mode`` (None for a run without modes) after checking it fits the runs."""
+    if by_mode is None or len(by_mode) != len(runs):
+        given = "no" if by_mode is None else len(by_mode)
+        raise InputError("report", f"{given} per-mode metric sets for {len(runs)} runs")
+    for run, modes in zip(runs, by_mode):
+        if run.modes and modes is None:
+            raise InputError("report", f"{run.name}: has modes but no per-mode metrics")
+        extents = _extents(run)
+        for mode, joint_metrics in (modes or {}).items():
+            if mode not in extents:
+                raise InputError("report", f"{run.name}: no step is in mode '{mode}'")
+            if len(joint_metrics) != len(run.joints):
+                raise InputError("report", f"{run.name}, mode {mode}: {len(joint_metrics)} "
+                                           f"joint metrics for joints {list(run.joints)}")
+    return [modes if run.modes else None for run, modes in zip(runs, by_mode)]
 
 
 def paper_joint_index(joint: str, position: int) -> int | None:
@@ -95,8 +149,13 @@ def _relative(path: Path, base: Path) -> str:
 
 def render_report(runs: Sequence[Run], metrics: Sequence[Sequence[JointMetrics]], title: str,
                   *, figures: Sequence[Path] = (), base: Path | None = None,
-                  error_band: float = 0.01, sliding_band: float = 0.01) -> str:
-    """The Markdown text of the report (figure links relative to ``base``)."""
+                  error_band: float = 0.01, sliding_band: float = 0.01,
+                  by_mode: Sequence[ModeMetrics | None] | None = None) -> str:
+    """The Markdown text of the report (figure links relative to ``base``).
+
+    ``by_mode[i]``: the per-mode metrics of ``runs[i]`` (None for a run without modes); computed
+    with the bands when not given. Only used when some run has modes.
+    """
     _check(runs, metrics)
     labels = run_labels(runs)
     base = Path(base) if base is not None else Path.cwd()
@@ -174,6 +233,10 @@ def render_report(runs: Sequence[Run], metrics: Sequence[Sequence[JointMetrics]]
                 rows.append([name, *cells])
             out += _table(["metric", *labels], rows)
 
+    if any(run.modes for run in runs):
+        out += _per_mode_section(runs, labels, _mode_metrics_of(runs, by_mode, error_band,
+                                                                sliding_band))
+
     out += ["## Figures", ""]
     if figures:
         for path in figures:
@@ -181,6 +244,43 @@ def render_report(runs: Sequence[Run], metrics: Sequence[Sequence[JointMetrics]]
     else:
         out += ["No figures drawn.", ""]
     return "\n".join(out)
+
+
+def _transition_lines(run: Run) -> list[str]:
+    lines = []
+    for change in run.modes:
+        forced = " — forced" if change.forced else ""
+        lines.append(f"- t = {change.t:.3f} s: {change.previous or '—'} → {change.mode} "
+                     f"({change.reason or 'no reason given'}){forced}")
+    return lines + [""]
+
+
+def _per_mode_section(runs: Sequence[Run], labels: Sequence[str],
+                      by_mode: Sequence[ModeMetrics | None]) -> list[str]:
+    out = ["## Per mode", "",
+           "Modes of the reference's session (`/exo_reference/mode`): each step is in the mode "
+           "of the last transition stamped at or before its state, `unknown` before the first. "
+           "All intervals of a mode are pooled; in `metrics_by_mode.csv` chattering counts the "
+           "torque variation inside the intervals only, and the settle time is the longest over "
+           "a mode's intervals, from each interval's first step. Transition times are on the "
+           "run's time axis (s from its first analysed step; negative = before it).", ""]
+    for label, run, modes in zip(labels, runs, by_mode):
+        out += [f"### {label}", ""]
+        if modes is None:
+            out += ["No mode transitions in this bag.", ""]
+            continue
+        extents = _extents(run)
+        rows = []
+        for mode, joint_metrics in modes.items():
+            extent = extents[mode]
+            for joint, m in zip(run.joints, joint_metrics):
+                rows.append([mode, joint, str(extent.steps), f"{extent.duration:.3f}",
+                             *(_fmt(getattr(m, k)) for k in _TABLE1), _fmt(m.rms_torque),
+                             _fmt(m.peak_torque)])
+        out += _table(["mode", "joint", "steps", "duration (s)", "RMSE (rad)", "MAE (rad)",
+                       "MTE (rad)", "RMS torque (N·m)", "peak torque (N·m)"], rows)
+        out += ["Transitions:", "", *_transition_lines(run)]
+    return out
 
 
 def write_metrics_csv(runs: Sequence[Run], metrics: Sequence[Sequence[JointMetrics]],
@@ -200,21 +300,52 @@ def write_metrics_csv(runs: Sequence[Run], metrics: Sequence[Sequence[JointMetri
     return path
 
 
+def write_mode_metrics_csv(runs: Sequence[Run], by_mode: Sequence[ModeMetrics | None],
+                           path: str | Path) -> Path:
+    """One row per run with modes, mode and joint, columns :data:`MODE_CSV_COLUMNS`
+    (``steps``, ``duration`` [s] and ``intervals`` of that mode)."""
+    by_mode = _checked_modes(runs, by_mode)
+    path = Path(path)
+    with open(path, "w", newline="", encoding="utf-8") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(MODE_CSV_COLUMNS)
+        for run, modes in zip(runs, by_mode):
+            extents = _extents(run)
+            for mode, joint_metrics in (modes or {}).items():
+                extent = extents[mode]
+                for joint, m in zip(run.joints, joint_metrics):
+                    writer.writerow([run.controller, run.case or "", mode, joint,
+                                     *(repr(float(getattr(m, k))) for k in METRIC_COLUMNS),
+                                     extent.steps, str(run.bag), repr(extent.duration),
+                                     extent.intervals])
+    return path
+
+
 def write_report(runs: Sequence[Run], metrics: Sequence[Sequence[JointMetrics]],
                  out_dir: str | Path, title: str = "Gait tracking report", *,
                  figures: Sequence[Path] = (), error_band: float = 0.01,
-                 sliding_band: float = 0.01) -> dict[str, Path]:
-    """Writes ``report.md`` and ``metrics.csv`` into ``out_dir`` (created if needed).
+                 sliding_band: float = 0.01,
+                 by_mode: Sequence[ModeMetrics | None] | None = None) -> dict[str, Path]:
+    """Writes ``report.md`` and ``metrics.csv`` into ``out_dir`` (created if needed), and
+    ``metrics_by_mode.csv`` when some run has modes.
 
     ``metrics[i]`` are the per-joint metrics of ``runs[i]`` (from
     :func:`exo_afoftsmc.analysis.run_metrics`); ``figures`` the PNG files to link; the bands are
-    those the metrics were computed with. Returns ``{"report": path, "csv": path}``.
+    those the metrics were computed with. ``by_mode[i]`` the per-mode metrics of ``runs[i]``
+    (from :func:`exo_afoftsmc.analysis.mode_metrics`, None for a run without modes; computed
+    with the bands when not given). Returns ``{"report": path, "csv": path}``, plus
+    ``"modes_csv": path`` when that file was written.
     """
     _check(runs, metrics)
+    by_mode = (_mode_metrics_of(runs, by_mode, error_band, sliding_band)
+               if any(run.modes for run in runs) else None)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     report = out / REPORT_FILE
     text = render_report(runs, metrics, title, figures=figures, base=out,
-                         error_band=error_band, sliding_band=sliding_band)
+                         error_band=error_band, sliding_band=sliding_band, by_mode=by_mode)
     report.write_text(text, encoding="utf-8")
-    return {"report": report, "csv": write_metrics_csv(runs, metrics, out / CSV_FILE)}
+    paths = {"report": report, "csv": write_metrics_csv(runs, metrics, out / CSV_FILE)}
+    if by_mode is not None:
+        paths["modes_csv"] = write_mode_metrics_csv(runs, by_mode, out / MODES_CSV_FILE)
+    return paths

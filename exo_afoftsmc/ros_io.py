@@ -40,6 +40,10 @@ LATEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: The session mode: latched, with the last transitions for a late subscriber.
+MODE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE)
 
@@ -49,6 +53,8 @@ GROUP_COMMAND_TOPIC = "/effort_controller/commands"
 INTERNALS_TOPIC = "/exo_controller/internals"
 REFERENCE_TOPIC = "/exo_reference/joint_trajectory"
 SAMPLED_REFERENCE_TOPIC = "/exo_reference/joint_reference"
+MODE_TOPIC = "/exo_reference/mode"
+SESSION_STATUS = "exo_reference: session"
 CLOCK_TOPIC = "/clock"
 ESTOP_TOPIC = "/exo/estop"
 DIAGNOSTICS_TOPIC = "/diagnostics"

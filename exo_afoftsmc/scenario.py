@@ -2,7 +2,8 @@
 
 :func:`load_scenario` reads ``config/<controller>.yaml`` (node ``exo_controller``),
 ``config/plant_sim.yaml`` overlaid with ``config/cases/<case>.yaml`` (node ``exo_plant_sim``)
-and ``config/reference.yaml`` (node ``exo_reference``), then the caller's overrides, and checks
+and ``config/reference.yaml`` (node ``exo_reference``, overlaid with the case's ``exo_reference``
+section if it has one: the session case), then the caller's overrides, and checks
 every value against the node's full parameter table, node-only names included: a file that
 the nodes would refuse is refused here too, and a file they take runs here unchanged.
 
@@ -31,8 +32,10 @@ from exo_afoftsmc.sliding_mode import ControlLaw
 from exo_plant_sim.config import (PLANT_NODE_PARAMS, PLANT_PARAMS, initial_state, make_plant,
                                   plant_config)
 from exo_plant_sim.plant import Plant
-from exo_reference.config import GAIT_PARAMS, REFERENCE_NODE_PARAMS, gait_config
+from exo_reference.config import (REFERENCE_CORE_PARAMS, REFERENCE_NODE_PARAMS, gait_config,
+                                  reference_source, session_config)
 from exo_reference.gait import GaitReference
+from exo_reference.session import Session
 
 #: Parameters every rclpy node accepts without declaring them (as ``ros_io`` does); dropped.
 ROS_BUILTIN_PARAMS = ("use_sim_time", "start_type_description_service")
@@ -41,7 +44,7 @@ ROS_BUILTIN_PARAMS = ("use_sim_time", "start_type_description_service")
 PARTS: Mapping[str, tuple[str, list[ParamSpec], list[ParamSpec]]] = MappingProxyType({
     "controller": ("exo_controller", CONTROLLER_NODE_PARAMS, CONTROLLER_PARAMS),
     "plant": ("exo_plant_sim", PLANT_NODE_PARAMS, PLANT_PARAMS),
-    "reference": ("exo_reference", REFERENCE_NODE_PARAMS, GAIT_PARAMS),
+    "reference": ("exo_reference", REFERENCE_NODE_PARAMS, REFERENCE_CORE_PARAMS),
 })
 
 PLANT_FILE = "plant_sim"
@@ -102,11 +105,13 @@ class Scenario:
         build_controller(self.core("controller"))
         plant_config(self.core("plant"))
         gait_config(self.core("reference"))
+        session_config(self.core("reference"))
 
-    def build(self) -> tuple[GaitReference, ControlLaw, Plant, int]:
+    def build(self) -> tuple[GaitReference | Session, ControlLaw, Plant, int]:
         """(gait, law, plant, steps): the plant starts at x_d(0) + ``initial_offset``
-        (or at its explicit initial state when ``start_on_reference`` is false)."""
-        gait = GaitReference(gait_config(self.core("reference")))
+        (or at its explicit initial state when ``start_on_reference`` is false); with
+        ``session.enabled`` the gait is the scripted :class:`Session` (standing at t = 0)."""
+        gait = reference_source(self.core("reference"))
         law = build_controller(self.core("controller"))
         plant_p = self.core("plant")
         x0 = initial_state(plant_p, gait.sample(0.0).x_d)
@@ -147,18 +152,25 @@ def _resolve_part(part: str, layers: Iterable[tuple[str, Mapping[str, Any]]]) ->
     return values
 
 
-def _file_layer(path: Path, node: str, only: bool = False) -> tuple[str, dict[str, Any]]:
-    """The flat parameters of ``node`` in ``path``, which must have a section for it; with
-    ``only``, sections for other nodes are refused too (they would be silently ignored)."""
+#: Nodes a case overlay may configure besides the plant (a session case sets the reference).
+CASE_NODES = ("exo_plant_sim", "exo_reference")
+
+
+def _file_layer(path: Path, node: str, allowed: tuple[str, ...] | None = None,
+                required: bool = True) -> tuple[str, dict[str, Any]]:
+    """The flat parameters of ``node`` in ``path``, which must have a section for it unless
+    not ``required``; with ``allowed``, sections for other nodes are refused (they would be
+    silently ignored)."""
     own = ("/**", node, "/" + node)
     sections = list(read_yaml(path))
-    if not any(k in sections for k in own):
+    if required and not any(k in sections for k in own):
         raise InputError(str(path), f"no section for node {node} (sections: "
                          f"{', '.join(map(str, sections)) or 'none'})")
-    others = [str(k) for k in sections if k not in own]
-    if only and others:
-        raise InputError(str(path), f"a case overlay holds {node} parameters only "
-                         f"(other sections: {', '.join(others)})")
+    if allowed is not None:
+        others = [str(k) for k in sections if str(k).lstrip("/") not in allowed and k != "/**"]
+        if others:
+            raise InputError(str(path), f"a case overlay holds {' and '.join(allowed)} "
+                             f"parameters only (other sections: {', '.join(others)})")
     return str(path), node_parameters(path, node)
 
 
@@ -200,11 +212,13 @@ def load_scenario(controller: str = "afoftsmc", case: str = "nominal", *,
     ctrl = _resolve_part("controller", [_file_layer(ctrl_path, "exo_controller"),
                                         ("overrides['controller']", overrides.get("controller", {}))])
     plant = _resolve_part("plant", [_file_layer(plant_path, "exo_plant_sim"),
-                                    _file_layer(case_path, "exo_plant_sim", only=True),
+                                    _file_layer(case_path, "exo_plant_sim", CASE_NODES),
                                     ("overrides['plant']", overrides.get("plant", {})),
                                     ("the duration argument",
                                      {} if duration is None else {"duration": duration})])
     ref = _resolve_part("reference", [_file_layer(ref_path, "exo_reference"),
+                                      _file_layer(case_path, "exo_reference", CASE_NODES,
+                                                  required=False),
                                       ("overrides['reference']", overrides.get("reference", {}))])
 
     for name in ("dt", "joint_names"):

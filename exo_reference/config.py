@@ -5,7 +5,9 @@ from typing import Any, Mapping
 
 from exo_afoftsmc.param_spec import ParamSpec, resolve
 from exo_plant_sim.config import JOINT_NAMES
-from exo_reference.gait import ANGLE_UNITS, LIMIT_LOWER, LIMIT_UPPER, GaitConfig, side_of
+from exo_reference.gait import (ANGLE_UNITS, LIMIT_LOWER, LIMIT_UPPER, GaitConfig,
+                                GaitReference, side_of)
+from exo_reference.session import Session, SessionConfig
 
 GAIT_PARAMS = [
     ParamSpec("gait.source", "builtin", "builtin (OpenSim subject01, right leg) or a .mot/.sto/.csv path"),
@@ -24,6 +26,8 @@ GAIT_PARAMS = [
     ParamSpec("gait.harmonics", 10, "Fourier harmonics of the periodic fit", 1, 200),
     ParamSpec("gait.cadence_scale", 1.0, "cadence factor (1.2 = 20 % faster)", 0.05, 10.0),
     ParamSpec("gait.rom_scale", 1.0, "range-of-motion factor about the cycle mean", 0.01, 5.0),
+    ParamSpec("gait.step_height_scale", 1.0, "knee swing factor: the knee's flexion above its most "
+              "extended angle of the cycle (more flexion in swing lifts the foot higher)", 0.1, 5.0),
     ParamSpec("gait.ramp_time", 0.0, "smooth ramp-in from standing [s] (0 = none)", 0.0, 600.0),
     ParamSpec("gait.phase", 0.0, "gait-cycle phase at t = 0 (0 = right heel strike)", 0.0, 0.999999),
     ParamSpec("dt", 0.001, "control period T [s]", 1e-5, 0.1),
@@ -32,8 +36,37 @@ GAIT_PARAMS = [
 ]
 
 
+_SESSION_DEFAULTS = SessionConfig()
+
+#: The session state machine (exo_reference/session.py); off, the node plays the periodic gait.
+SESSION_PARAMS = [
+    ParamSpec("session.enabled", False, "run a therapy session (standing, starting, walking, "
+              "stopping; ~/start, ~/stop, live cadence/ROM/step height) instead of the periodic "
+              "gait from t = 0; needs window > 0"),
+    ParamSpec("session.script", "", "unattended session, items separated by ';': 'stand <s>', "
+              "'walk <cycles> [cadence=x] [rom=x] [step_height=x]', 'stop' ('' = wait for ~/start)"),
+    ParamSpec("session.standing", list(_SESSION_DEFAULTS.standing), "standing posture (hip, knee) "
+              "[rad]; the reference holds it in standing"),
+    ParamSpec("session.start_steps", _SESSION_DEFAULTS.start_steps, "ramp from standing into the "
+              "gait [steps = half gait cycles]", 0.25, 100.0),
+    ParamSpec("session.stop_steps", _SESSION_DEFAULTS.stop_steps, "ramp from the gait into the "
+              "standing posture [steps]", 0.25, 100.0),
+    ParamSpec("session.stop_phases", list(_SESSION_DEFAULTS.stop_phases), "gait phases in [0, 1) "
+              "where a stop may begin (0 = right heel strike: finish the cycle; add 0.5 for the "
+              "left heel strike)", length=None),
+    ParamSpec("session.change_time", _SESSION_DEFAULTS.change_time, "ramp of a live cadence, ROM "
+              "or step-height change [s]", 0.05, 600.0),
+    ParamSpec("session.command_lead", _SESSION_DEFAULTS.command_lead, "a command takes effect "
+              "this long after it is received [s] (the reference must reach the controller first)",
+              0.0, 10.0),
+    ParamSpec("session.stop_on", ["fault", "e-stop", "stale states"], "controller modes on "
+              "/diagnostics that force standing with the reference frozen", length=None),
+]
+
+
 def gait_config(overrides: Mapping[str, Any] | None = None) -> GaitConfig:
-    p = resolve(GAIT_PARAMS, overrides)
+    p = resolve(GAIT_PARAMS, {k: v for k, v in (overrides or {}).items()
+                              if not k.startswith("session.")})
     return GaitConfig(source=p["gait.source"], hip_column=p["gait.hip_column"] or None,
                       knee_column=p["gait.knee_column"] or None, angle_unit=p["gait.angle_unit"],
                       side=side_of(p["joint_names"]), knee_sign=p["gait.knee_sign"],
@@ -41,10 +74,32 @@ def gait_config(overrides: Mapping[str, Any] | None = None) -> GaitConfig:
                       limit_upper=tuple(p["gait.limit_upper"]),
                       period=p["gait.period"] or None, harmonics=p["gait.harmonics"],
                       cadence_scale=p["gait.cadence_scale"], rom_scale=p["gait.rom_scale"],
+                      step_height_scale=p["gait.step_height_scale"],
                       ramp_time=p["gait.ramp_time"], phase=p["gait.phase"], dt=p["dt"])
 
 
-REFERENCE_NODE_PARAMS = GAIT_PARAMS + [
+def session_config(values: Mapping[str, Any]) -> SessionConfig:
+    """The SessionConfig of the flat ``session.*`` parameters (defaults for those missing)."""
+    p = resolve(SESSION_PARAMS, {k: v for k, v in values.items() if k.startswith("session.")})
+    return SessionConfig(standing=tuple(p["session.standing"]),
+                         start_steps=p["session.start_steps"], stop_steps=p["session.stop_steps"],
+                         stop_phases=tuple(p["session.stop_phases"]),
+                         change_time=p["session.change_time"],
+                         command_lead=p["session.command_lead"], script=p["session.script"])
+
+
+def reference_source(values: Mapping[str, Any]) -> GaitReference | Session:
+    """What the reference node plays with these flat parameters: a Session when
+    ``session.enabled``, else the periodic GaitReference."""
+    gait = gait_config({s.name: values[s.name] for s in GAIT_PARAMS if s.name in values})
+    if values.get("session.enabled", False):
+        return Session(gait, session_config(values))
+    return GaitReference(gait)
+
+
+REFERENCE_CORE_PARAMS = GAIT_PARAMS + SESSION_PARAMS
+
+REFERENCE_NODE_PARAMS = REFERENCE_CORE_PARAMS + [
     ParamSpec("duration", 3.1, "length of the published trajectory when window = 0 [s]", 0.01, 1e6),
     ParamSpec("window", 0.0, "> 0: publish rolling windows of this length ahead of the clock [s]",
               0.0, 3600.0),

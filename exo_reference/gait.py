@@ -58,6 +58,9 @@ Scaling and ramp-in
       by c and ddq by c^2.
     * ``rom_scale`` r: q = mean + r (q_fit - mean), with the mean taken over the cycle, i.e. the
       constant Fourier term; dq and ddq scale by r.
+    * ``step_height_scale`` h: the knee's flexion above its most extended angle of the cycle
+      (after ROM scaling), knee = min + h (knee_r - min): h > 1 flexes the knee more in swing,
+      which lifts the foot higher, and leaves the extended knee of stance where it is.
     * ``ramp_time`` Tr > 0: q = s(t) q_gait(t) with the quintic smoothstep
       s(u) = 10u^3 - 15u^4 + 6u^5, u = clip(t / Tr, 0, 1); q = dq = ddq = 0 for t <= 0 and the
       plain gait for t >= Tr. dq and ddq follow by the product rule.
@@ -103,6 +106,8 @@ KNEE_SWING_PEAK_DEG: tuple[float, float] = (50.0, 75.0)
 LIMIT_LOWER: tuple[float, float] = SafetyConfig.soft_lower
 LIMIT_UPPER: tuple[float, float] = SafetyConfig.soft_upper
 MIN_SAMPLES: int = 8
+#: Phases at which a cycle's extremes are taken (range of motion, the knee's most extended angle).
+CYCLE_GRID: np.ndarray = np.linspace(0.0, 1.0, 4001)
 DEGREE_THRESHOLD: float = math.pi
 CSV_DELIMITERS: tuple[str, ...] = (",", "\t", ";")
 
@@ -170,6 +175,7 @@ class GaitConfig:
     harmonics: int = 10
     cadence_scale: float = 1.0
     rom_scale: float = 1.0
+    step_height_scale: float = 1.0
     ramp_time: float = 0.0
     phase: float = 0.0
     dt: float = 0.001
@@ -199,6 +205,8 @@ class GaitConfig:
         object.__setattr__(self, "harmonics", validation.positive_int("harmonics", self.harmonics))
         object.__setattr__(self, "cadence_scale", validation.positive("cadence_scale", self.cadence_scale))
         object.__setattr__(self, "rom_scale", validation.positive("rom_scale", self.rom_scale))
+        object.__setattr__(self, "step_height_scale",
+                           validation.positive("step_height_scale", self.step_height_scale))
         object.__setattr__(self, "ramp_time", validation.non_negative("ramp_time", self.ramp_time))
         phase = validation.finite("phase", self.phase)
         if not 0.0 <= phase < 1.0:
@@ -673,7 +681,8 @@ class GaitReference:
     of the Fourier fit against the fitted samples [rad]; ``fit_window`` (start, end) of the
     fitted data [s, source time]; ``n_cycles`` fitted; ``columns`` and ``units`` read;
     ``knee_sign`` the factor applied to the knee column and ``conventions`` why each column,
-    unit and sign was taken (logged); ``mean`` (2,) cycle mean [rad].
+    unit and sign was taken (logged); ``mean`` (2,) cycle mean [rad] before scaling;
+    ``knee_min`` the most extended knee angle of the scaled cycle [rad].
 
     Raises :class:`InputError` for a reference outside [limit_lower, limit_upper] (naming the
     file, the column, the range and the likely cause: sign, unit or swapped columns).
@@ -743,11 +752,17 @@ class GaitReference:
             )
         )
         self._offset = np.concatenate((self.mean, np.zeros(4)))
+        self.knee_min = float(self.shape(CYCLE_GRID)[:, 1].min())
+        if config.step_height_scale != 1.0:
+            hgt = config.step_height_scale
+            self._kernel[:, 1::2] *= hgt
+            self._offset[1] = self.knee_min + hgt * (self._offset[1] - self.knee_min)
+            self.knee_min = float(self.shape(CYCLE_GRID)[:, 1].min())
         self._inv_period = 1.0 / self.period
         self._phase = config.phase
         self._ramp = config.ramp_time if config.ramp_time > 0.0 else -math.inf
         self._dt = config.dt
-        cycle = self._gait(np.linspace(0.0, self.period, 4001))[:, 0:2]
+        cycle = self.shape(CYCLE_GRID)[:, 0:2]
         problem = _range_problem(path, data, config, cycle)
         if problem:
             raise InputError(str(path), problem)
@@ -770,6 +785,20 @@ class GaitReference:
         m[:, 2, 1] = 2.0 * s1
         m[:, 2, 0] = s2
         return (m @ out.reshape(t.size, 3, 2)).reshape(t.size, 6)
+
+    def shape(self, phase: np.ndarray) -> np.ndarray:
+        """The cycle as a function of its phase, without ramp: (N, 6) columns q (hip, knee),
+        dq/dphase, d2q/dphase2 at ``phase`` (N,) [cycles; 1 = one period, ``config.phase``
+        not added], with this reference's ROM scaling. A session integrates the phase itself
+        (:mod:`exo_reference.session`)."""
+        x = np.asarray(phase, dtype=float)
+        x = x - np.floor(x)
+        theta = np.multiply.outer(x * _TWO_PI, self._orders)
+        out = np.concatenate((np.cos(theta), np.sin(theta)), axis=-1) @ self._kernel
+        out += self._offset
+        out[:, 2:4] *= self.period
+        out[:, 4:6] *= self.period * self.period
+        return out
 
     def sample(self, t: float) -> RefSample:
         """Reference at t and t + dt (the per-step call of a discrete controller)."""

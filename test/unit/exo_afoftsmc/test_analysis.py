@@ -115,11 +115,14 @@ def write_run_bag(path: Path, sc: Scenario, *, controller: str = "afoftsmc",
                   internals: bool = True, command: str = "joint_state",
                   duplicates: Sequence[int] = (), drop: Sequence[int] = (),
                   with_diagnostics: bool = True, custom_data: dict | None = None,
-                  trajectory_msg: bytes | None = None, extra_state_msgs: int = 0) -> Path:
+                  trajectory_msg: bytes | None = None, extra_state_msgs: int = 0,
+                  extra: Sequence[tuple[str, str, str, int, bytes]] = ()) -> Path:
     """A bag as the lockstep loop records it; state k+1 reports u(k) as applied effort.
 
     ``duplicates``: steps whose state (with junk values) and command are sent a second time.
     ``drop``: steps with no state, command or internals at all.
+    ``extra``: more messages (topic, type, qos, log time ns, CDR bytes), each logged after the
+    step of its log time.
     """
     groups = ("q_d", "dq_d") + (AFOFTSMC_GROUPS if controller == "afoftsmc" else CSMC_GROUPS)
     labels = [f"{g}/{j}" for g in groups for j in internals_names]
@@ -139,8 +142,14 @@ def write_run_bag(path: Path, sc: Scenario, *, controller: str = "afoftsmc",
         if trajectory_msg is not None:
             w.add_topic(analysis.REFERENCE_TOPIC, TRAJ, "transient_local")
             w.write(analysis.REFERENCE_TOPIC, 0, trajectory_msg)
+        for topic, msgtype, qos, _, _ in extra:
+            w.add_topic(topic, msgtype, qos)
+        pending = sorted(extra, key=lambda m: m[3])
         for k in range(sc.n):
             ns = k * T_NS
+            while pending and pending[0][3] < ns:
+                topic, _, _, log_ns, data = pending.pop(0)
+                w.write(topic, log_ns, data)
             w.write("/clock", ns, bag_io.serialize(_t()[CLOCK](clock=_time(ns)), CLOCK))
             if k in drop:
                 continue
@@ -164,6 +173,8 @@ def write_run_bag(path: Path, sc: Scenario, *, controller: str = "afoftsmc",
         for i in range(extra_state_msgs):
             ns = (sc.n + i) * T_NS
             w.write(analysis.STATE_TOPIC, ns, joint_state(ns, ["other_joint"], [1.0], [1.0], [1.0]))
+        for topic, _, _, log_ns, data in pending:
+            w.write(topic, log_ns, data)
     return path
 
 

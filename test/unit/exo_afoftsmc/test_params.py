@@ -35,7 +35,14 @@ FILES = {
     "cases/mismatch.yaml": ("exo_plant_sim", PLANT_NODE_PARAMS),
     "cases/mismatch_offset.yaml": ("exo_plant_sim", PLANT_NODE_PARAMS),
     "cases/opensim.yaml": ("exo_plant_sim", PLANT_NODE_PARAMS),
+    "cases/session.yaml": (("exo_plant_sim", PLANT_NODE_PARAMS),
+                           ("exo_reference", REFERENCE_NODE_PARAMS)),
 }
+
+
+def _sections(name):
+    entry = FILES[name]
+    return entry if isinstance(entry[0], tuple) else (entry,)
 
 
 # ------------------------------------------------------------------ validation
@@ -266,19 +273,19 @@ def test_every_shipped_yaml_is_listed_here():
 
 @pytest.mark.parametrize("name", sorted(FILES))
 def test_shipped_yaml_resolves_against_its_node_table(name):
-    node, table = FILES[name]
     path = CONFIG / name
     raw = yaml.safe_load(path.read_text())
-    assert list(raw) == [node]
-    values = node_parameters(path, node)
-    unknown = set(values) - {s.name for s in table} - ROS_BUILTIN
-    assert not unknown, f"{name}: unknown {sorted(unknown)}"
-    resolved = resolve(table, {k: x for k, x in values.items() if k not in ROS_BUILTIN})
-    for key, value in values.items():
-        if key not in ROS_BUILTIN:
-            expected = [float(x) for x in value] if isinstance(value, list) and \
-                not isinstance(value[0], str) else value
-            assert resolved[key] == expected
+    assert list(raw) == [node for node, _ in _sections(name)]
+    for node, table in _sections(name):
+        values = node_parameters(path, node)
+        unknown = set(values) - {s.name for s in table} - ROS_BUILTIN
+        assert not unknown, f"{name}: unknown {sorted(unknown)}"
+        resolved = resolve(table, {k: x for k, x in values.items() if k not in ROS_BUILTIN})
+        for key, value in values.items():
+            if key not in ROS_BUILTIN:
+                expected = [float(x) for x in value] if isinstance(value, list) and \
+                    not isinstance(value[0], str) else value
+                assert resolved[key] == expected
 
 
 def controller_file(name):
