@@ -82,6 +82,7 @@ _MAX_LAYOUTS_PER_LENGTH = 16
 _PLOT_BUCKETS = 1500
 _MODE_SHADES = {"standing": "0.55", "starting": "tab:green", "stopping": "tab:orange"}
 _OTHER_MODE_SHADE = "tab:purple"
+_UNSHADED_MODES = ("walking", UNKNOWN_MODE)
 
 
 # --------------------------------------------------------------------------- CDR of JointState
@@ -348,7 +349,7 @@ class ModeChange:
 
 @dataclass(frozen=True)
 class ModeInterval:
-    """A maximal stretch of consecutive analysed steps in one mode: rows ``start`` to ``stop − 1``.
+    """A maximal stretch of consecutive analysed steps in one mode (rows start … stop − 1).
 
     ``t_start`` is the ``t`` of its first step, ``t_end`` that of its last step plus one control
     period (so an interval of one step lasts T).
@@ -1039,7 +1040,7 @@ def _mode_marks(runs: Sequence[Run]) -> _ModeMarks:
                 lines[at] = lines.get(at, False) or change.forced
                 labels[(at, change.mode)] = None
         for i in intervals:
-            if i.mode not in ("walking", UNKNOWN_MODE):
+            if i.mode not in _UNSHADED_MODES:
                 spans[(round(i.t_start, 6), round(i.t_end, 6), i.mode)] = None
     return _ModeMarks(tuple(lines.items()), tuple(labels), tuple(spans))
 

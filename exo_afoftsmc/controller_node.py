@@ -96,14 +96,18 @@ class _Reference:
         return self._place(start_ns, points)
 
     def _place(self, start_ns: int, points: tuple[np.ndarray, ...]) -> bool:
+        """Point times are taken in whole nanoseconds from the origin, as state times are: a
+        point has the same time in every window that carries it, and a state on a point's
+        time samples that point exactly."""
         times, q, dq, ddq = points
         self.pending = None
+        times_ns = np.rint(times * 1e9).astype(np.int64)
         if self.sampler is not None:
-            rel = times + (start_ns - self.origin_ns) * 1e-9
+            rel = (times_ns + (start_ns - self.origin_ns)) * 1e-9
             if rel[0] > self.sampler.start:
                 self.sampler.extend(rel, q, dq, ddq)
                 return False
-        self.sampler = TrajectorySampler(times, q, dq, ddq, self.dt)
+        self.sampler = TrajectorySampler(times_ns * 1e-9, q, dq, ddq, self.dt)
         self.origin_ns = start_ns
         return True
 

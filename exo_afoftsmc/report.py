@@ -275,10 +275,10 @@ def _per_mode_section(runs: Sequence[Run], labels: Sequence[str],
             extent = extents[mode]
             for joint, m in zip(run.joints, joint_metrics):
                 rows.append([mode, joint, str(extent.steps), f"{extent.duration:.3f}",
-                             *(_fmt(getattr(m, k)) for k in _TABLE1), _fmt(m.rms_torque),
-                             _fmt(m.peak_torque)])
-        out += _table(["mode", "joint", "steps", "duration (s)", "RMSE (rad)", "MAE (rad)",
-                       "MTE (rad)", "RMS torque (N·m)", "peak torque (N·m)"], rows)
+                             str(extent.intervals), *(_fmt(getattr(m, k)) for k in _TABLE1),
+                             _fmt(m.rms_torque), _fmt(m.peak_torque)])
+        out += _table(["mode", "joint", "steps", "duration (s)", "intervals", "RMSE (rad)",
+                       "MAE (rad)", "MTE (rad)", "RMS torque (N·m)", "peak torque (N·m)"], rows)
         out += ["Transitions:", "", *_transition_lines(run)]
     return out
 

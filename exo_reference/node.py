@@ -14,8 +14,9 @@ stands, walks on ``~/start`` (std_srvs/Trigger), stops on ``~/stop``, takes live
 with the reference frozen on the e-stop (``/exo/estop``) or when the controller reports one of
 ``session.stop_on`` on ``/diagnostics``; then only ``~/start`` walks again. Each mode change is
 published on the latched ``/exo_reference/mode`` (diagnostic_msgs/DiagnosticArray: stamp = the
-transition, message = the mode). Windows start on a fixed grid (every window/2), so a scripted
-session publishes the same points in every run; a command re-publishes from its effective time.
+transition, message = the mode). Points lie on a fixed grid of ``point_spacing``, so a point
+has the same time and values whichever window carries it, and a scripted session publishes the
+same points in every run; a command re-publishes from the present.
 """
 from __future__ import annotations
 
@@ -140,8 +141,12 @@ class ReferenceNode(Node):
             self.joints, rel, q, dq, ddq, self.start_ns + first * self.spacing_ns))
 
     def on_session_timer(self) -> None:
+        """Window n (from point n * window/2) goes out once it starts: the newest window, all
+        a late subscriber gets, always covers the present, and the one before still reaches
+        window/2 ahead."""
         t = self.gait_time()
-        while (self.next_window - 1) * self.half_points * self.p["point_spacing"] <= t:
+        spacing = self.p["point_spacing"]
+        while self.next_window * self.half_points * spacing <= t + 1e-9:
             self.publish_grid(self.next_window * self.half_points)
             self.next_window += 1
         self.announce(t)
@@ -167,11 +172,11 @@ class ReferenceNode(Node):
 
     def command(self, commands: list[tuple[str, float | None]], reason: str = "") -> list:
         """Pass commands to the session now; on success re-publish from when they act."""
-        decisions = self.session.request_all(commands, self.gait_time(), reason)
+        now = self.gait_time()
+        decisions = self.session.request_all(commands, now, reason)
         if all(d.accepted for d in decisions):
-            first = min(d.t for d in decisions)
-            self.publish_grid(max(0, int(math.floor(first / self.p["point_spacing"] + 1e-9))))
-            self.announce(self.gait_time())
+            self.publish_grid(max(0, int(math.floor(now / self.p["point_spacing"] + 1e-9))))
+            self.announce(now)
         for d in decisions:
             log = self.get_logger().info if d.accepted else self.get_logger().warn
             log(f"{d.command}: {'accepted' if d.accepted else 'refused'}: {d.reason}")

@@ -381,8 +381,9 @@ class Session:
         return self._timeline.halted
 
     @property
-    def script_running(self) -> bool:
-        return self._script.active and self._script.index < len(self._script.items)
+    def script_cancelled(self) -> bool:
+        """True when a live start, stop or e-stop ended the script before its last item."""
+        return not self._script.active and not self._script.note
 
     @property
     def script_note(self) -> str:

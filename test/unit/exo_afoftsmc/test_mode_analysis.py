@@ -291,7 +291,7 @@ def test_report_has_per_mode_section_and_csv(tmp_path, session_run, plain_bag, s
     section = text[text.index("## Per mode"):text.index("## Figures")]
     standing_steps = sum(b - a for a, b in SPANS["standing"])
     want = expected_pooled(sc, SPANS["standing"], 0.01, 0.01)
-    assert (f"| standing | {J[0]} | {standing_steps} | {standing_steps * DT:.3f} | "
+    assert (f"| standing | {J[0]} | {standing_steps} | {standing_steps * DT:.3f} | 3 | "
             f"{want[0]['rmse']:.4f} | {want[0]['mae']:.4f} | {want[0]['mte']:.4f} | "
             f"{want[0]['rms_torque']:.4f} | {want[0]['peak_torque']:.4f} |") in section
     assert "- t = 0.050 s: — → standing (session start)" in section
@@ -344,10 +344,11 @@ def test_figures_mark_every_transition(tmp_path, session_run):
     assert marks.lines == tuple((pytest.approx(s[0] * 1e-9, abs=1e-6), s[4] == WARN)
                                 for s in SESSION)
     assert [mode for _, mode in marks.labels] == [s[1] for s in SESSION]
-    shaded = sorted((a, b, mode) for mode, ss in SPANS.items() if mode not in ("walking", "unknown")
-                    for a, b in ss)
-    assert sorted(marks.spans) == [(pytest.approx(a * DT, abs=1e-6), pytest.approx(b * DT, abs=1e-6),
-                                    mode) for a, b, mode in shaded]
+    shaded = sorted((a, b, mode) for mode, ss in SPANS.items()
+                    if mode not in ("walking", "unknown") for a, b in ss)
+    assert sorted(marks.spans) == [(pytest.approx(a * DT, abs=1e-6),
+                                    pytest.approx(b * DT, abs=1e-6), mode)
+                                   for a, b, mode in shaded]
     bare = analysis.write_figures([dataclasses.replace(session_run, modes=())], tmp_path / "bare")
     for marked, plain in zip(files, bare):
         assert marked.name == plain.name

@@ -637,3 +637,20 @@ def test_a_quoted_field_holding_the_delimiter_is_one_field(tmp_path: Path) -> No
     path = _write(tmp_path / "quoted.csv", "time,label,hip_flexion_rad,knee_flexion_rad\n" + rows + "\n")
     _, got = load_joint_angles(path)
     np.testing.assert_allclose(got, q, atol=1e-8)
+
+
+def test_step_height_scales_the_knee_flexion_above_its_most_extended_angle(gait):
+    higher = GaitReference(GaitConfig(step_height_scale=1.25))
+    t = np.linspace(0.0, PERIOD, 2001)
+    q, dq, ddq = gait.evaluate(t)
+    q_h, dq_h, ddq_h = higher.evaluate(t)
+    knee_min = q[:, 1].min()
+    np.testing.assert_allclose(q_h[:, 0], q[:, 0], atol=1e-12)              # hip unchanged
+    np.testing.assert_allclose(q_h[:, 1], knee_min + 1.25 * (q[:, 1] - knee_min), atol=1e-6)
+    np.testing.assert_allclose(dq_h[:, 1], 1.25 * dq[:, 1], atol=1e-9)
+    np.testing.assert_allclose(ddq_h[:, 1], 1.25 * ddq[:, 1], atol=1e-7)
+    assert q_h[:, 1].max() - q[:, 1].max() > 0.25 * (q[:, 1].max() - knee_min) - 1e-6
+    with pytest.raises(InputError, match="knee"):
+        GaitReference(GaitConfig(step_height_scale=2.5))      # swing flexion beyond the soft limit
+    with pytest.raises(ParameterError, match="step_height_scale"):
+        GaitConfig(step_height_scale=0.0)
