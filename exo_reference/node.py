@@ -159,8 +159,11 @@ class ReferenceNode(Node):
                 continue
             self.announced.add(key)
             self.pub_mode.publish(self._mode_message(tr))
-            log = self.get_logger().warn if tr.forced else self.get_logger().info
-            log(f"mode {tr.previous or '-'} -> {tr.mode} at t = {tr.t:.3f} s ({tr.reason})")
+            text = f"mode {tr.previous or '-'} -> {tr.mode} at t = {tr.t:.3f} s ({tr.reason})"
+            if tr.forced:
+                self.get_logger().warn(text)
+            else:
+                self.get_logger().info(text)
 
     def _mode_message(self, tr: Transition) -> DiagnosticArray:
         values = {"mode": tr.mode, "previous": tr.previous, "reason": tr.reason,
@@ -178,8 +181,10 @@ class ReferenceNode(Node):
             self.publish_grid(max(0, int(math.floor(now / self.p["point_spacing"] + 1e-9))))
             self.announce(now)
         for d in decisions:
-            log = self.get_logger().info if d.accepted else self.get_logger().warn
-            log(f"{d.command}: {'accepted' if d.accepted else 'refused'}: {d.reason}")
+            if d.accepted:
+                self.get_logger().info(f"{d.command}: accepted: {d.reason}")
+            else:
+                self.get_logger().warn(f"{d.command}: refused: {d.reason}")
         return decisions
 
     def _refusal(self) -> str:

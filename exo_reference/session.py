@@ -55,6 +55,8 @@ COMMANDS: tuple[str, ...] = ("start", "stop", "estop", *FACTORS)
 SCRIPT_ACTIONS: tuple[str, ...] = ("stand", "walk", "stop")
 _BISECTIONS = 200
 _UNBOUNDED = 1e6
+#: A phase this close to a stop phase is on it [cycles] (a walk of N cycles ends on one).
+_PHASE_TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -539,7 +541,7 @@ class Session:
             return False, self._busy(mode, upcoming, "stop")
         begin = max(t, tl.weight.busy_until)
         phase = self._phase(tl, begin)
-        target = min(p + math.ceil(phase - p) for p in self.config.stop_phases)
+        target = min(p + math.ceil(phase - p - _PHASE_TOLERANCE) for p in self.config.stop_phases)
         blend = max(begin, self._time_of_phase(tl, target, begin))
         cadence = tl.cadence.target
         length = self.config.stop_steps * self.period / (2.0 * cadence)

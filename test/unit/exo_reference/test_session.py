@@ -337,3 +337,13 @@ def test_sample_gives_the_reference_at_t_and_t_plus_dt(scripted):
     np.testing.assert_array_equal(s.dq_next, dq[1])
     with pytest.raises(ParameterError, match="'t'"):
         scripted.sample(math.nan)
+
+
+@pytest.mark.parametrize("script, cadence", [
+    ("stand 0.3; walk 2 cadence=1.4; walk 1 cadence=1.1 rom=0.9; stop", 1.1),
+    ("stand 0.2; walk 3 cadence=0.9; stop", 0.9), (SCRIPT, 0.8)])
+def test_a_walk_of_whole_cycles_stops_at_once(script, cadence):
+    """The cycles end on a right heel strike, the stop phase: the blend into standing starts
+    then, not a cycle later, whatever rounding the phase's end time carries."""
+    stopping, standing = Session(GaitConfig(), SessionConfig(script=script)).transitions[-2:]
+    assert standing.t - stopping.t == pytest.approx(T0 / cadence, abs=1e-9)
