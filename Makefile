@@ -73,14 +73,17 @@ test: venv
 
 # The main job: the offline table for the three standard cases, then the full ROS closed loop
 # (recorder, reference, controller, plant as separate processes) for each controller on the
-# paper-like case, recorded to bags/demo/<controller>_<case>/ and analysed into bags/demo/report.md.
+# paper-like case, recorded to bags/demo/<controller>_<case>/ and analysed into bags/demo/report.md,
+# then AFOFTSMC through the scripted therapy session (bags/demo/session/, metrics per mode).
 DEMO_CASE ?= mismatch_offset
 demo: venv
 	"$(VENV)/bin/exo_offline" --case all
 	rm -rf bags/demo
 	"$(VENV)/bin/exo_experiment" --compare afoftsmc csmc ftsmc --case $(DEMO_CASE) \
 	  --output bags/demo --isolated $(DEMO_ARGS)
-	@echo "make demo: report in bags/demo/report.md (figures beside it)"
+	"$(VENV)/bin/exo_experiment" --controller afoftsmc --case session \
+	  --output bags/demo/session --isolated $(DEMO_ARGS)
+	@echo "make demo: reports in bags/demo/report.md and bags/demo/session/report.md (per mode; figures beside them)"
 
 bench: venv
 	@if [ -f bench/run.py ]; then "$(PY)" bench/run.py $(BENCH_ARGS); \

@@ -105,8 +105,12 @@ def _ros_args(role: str, spec: RunSpec) -> list[str]:
                  "-p", f"clock_subscribers:={(3 if sim else 1) if spec.record else 0}"]
         if spec.duration:
             args += ["-p", f"duration:={spec.duration}"]
-    if role in ("reference", "controller", "recorder"):
+    if role in ("controller", "recorder"):
         args += ["-p", f"use_sim_time:={'true' if sim else 'false'}"]
+    if role == "reference":
+        # the simulated plant's states are stamped kT in real time too (its /clock): rolling
+        # windows and session modes must be stamped in that time base
+        args += ["-p", "use_sim_time:=true"]
     if not sim and role in ("controller", "plant"):
         args += [a for opt in REALTIME_LOOPS for a in ("-p", opt)]
     for item in spec.overrides.get(role, []):
