@@ -282,3 +282,15 @@ def by_name(msgs, field: str, names: Sequence[str]) -> np.ndarray:
     """Column ``field`` of JointState messages, joints ordered by ``names`` (matched by name)."""
     idx = [list(msgs[0][1].name).index(n) for n in names]
     return np.array([[getattr(m, field)[i] for i in idx] for _, m in msgs])
+
+
+def assert_matches_offline(bag, offline, joints: Sequence[str]) -> np.ndarray:
+    """The recorded loop equals the offline one (positions to 1e-9 rad, velocities to 1e-7,
+    torques to 1e-6 relative); returns the recorded positions."""
+    q = by_name(bag["/joint_states"], "position", joints)
+    dq = by_name(bag["/joint_states"], "velocity", joints)
+    u = by_name(step_commands(bag, len(offline.u)), "effort", joints)
+    np.testing.assert_allclose(q, offline.x[:, :2], atol=1e-9)
+    np.testing.assert_allclose(dq, offline.x[:, 2:], atol=1e-7)
+    np.testing.assert_allclose(u, offline.u, atol=1e-6 * max(1.0, np.abs(offline.u).max()))
+    return q

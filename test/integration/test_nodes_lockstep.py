@@ -13,7 +13,7 @@ import pytest
 
 from exo_afoftsmc.config_files import config_dir
 from exo_afoftsmc.scenario import load_scenario
-from helpers import (FINAL_SENDS, by_name, domain_id_for, read_bag, read_log, ros_env,
+from helpers import (assert_matches_offline, FINAL_SENDS, by_name, domain_id_for, read_bag, read_log, ros_env,
                      run_experiment, running, stamps, step_commands, stop)
 
 CASE = "mismatch_offset"
@@ -51,12 +51,7 @@ def test_one_state_and_one_command_per_step_with_consecutive_stamps(ros_run):
 def test_ros_loop_reproduces_offline_loop(ros_run):
     controller, _, bag = ros_run
     offline = load_scenario(controller, CASE).run()
-    q = by_name(bag["/joint_states"], "position", JOINTS)
-    dq = by_name(bag["/joint_states"], "velocity", JOINTS)
-    u = by_name(step_commands(bag, len(offline.u)), "effort", JOINTS)
-    np.testing.assert_allclose(q, offline.x[:, :2], atol=1e-9)
-    np.testing.assert_allclose(dq, offline.x[:, 2:], atol=1e-7)
-    np.testing.assert_allclose(u, offline.u, atol=1e-6 * max(1.0, np.abs(offline.u).max()))
+    q = assert_matches_offline(bag, offline, JOINTS)
     internals = bag["/exo_controller/internals"]
     q_d = by_name(internals, "position", [f"q_d/{j}" for j in JOINTS])
     e = q_d - q

@@ -14,7 +14,7 @@ import pytest
 
 from exo_afoftsmc.scenario import load_scenario
 from exo_plant_sim.opensim_plant import import_opensim
-from helpers import by_name, domain_id_for, read_bag, run_experiment, stamps, step_commands
+from helpers import assert_matches_offline, by_name, domain_id_for, read_bag, run_experiment, stamps, step_commands
 
 import_opensim()   # a missing extra must fail here, not skip
 
@@ -61,12 +61,7 @@ def test_lockstep_one_state_and_one_command_per_step(runs, controller):
 def test_ros_loop_with_opensim_plant_reproduces_offline_loop(runs, controller):
     bag = runs(controller)
     offline = load_scenario(controller, CASE, duration=DURATION).run()
-    q = by_name(bag["/joint_states"], "position", JOINTS)
-    dq = by_name(bag["/joint_states"], "velocity", JOINTS)
-    u = by_name(step_commands(bag, len(offline.u)), "effort", JOINTS)
-    np.testing.assert_allclose(q, offline.x[:, :2], atol=1e-9)
-    np.testing.assert_allclose(dq, offline.x[:, 2:], atol=1e-7)
-    np.testing.assert_allclose(u, offline.u, atol=1e-6 * max(1.0, np.abs(offline.u).max()))
+    q = assert_matches_offline(bag, offline, JOINTS)
     # and it is not the two-link plant: that one, from the same start, needs other torques
     two_link = load_scenario(controller, CASE, duration=DURATION,
                              overrides={"plant": {"model": "two_link"}}).run()

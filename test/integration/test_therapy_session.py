@@ -25,7 +25,7 @@ from exo_afoftsmc import ros_io
 from exo_afoftsmc.config_files import config_dir
 from exo_afoftsmc.scenario import load_scenario
 from exo_reference.gait import GaitConfig, GaitReference
-from helpers import (STARTUP_TIMEOUT_S, by_name, domain_id_for, read_bag, read_log, ros_env,
+from helpers import (assert_matches_offline, STARTUP_TIMEOUT_S, by_name, domain_id_for, read_bag, read_log, ros_env,
                      run_experiment, running, stamps, step_commands, stop, test_node)
 
 JOINTS = ["hip_flexion_r", "knee_flexion_r"]
@@ -278,12 +278,7 @@ def test_scripted_session_over_topics_matches_the_offline_loop(lockstep_runs):
     bag = read_bag(lockstep_runs[0])
     offline = load_scenario("afoftsmc", "session", duration=DURATION,
                             overrides={"reference": {"session.script": SCRIPT}}).run()
-    q = by_name(bag["/joint_states"], "position", JOINTS)
-    dq = by_name(bag["/joint_states"], "velocity", JOINTS)
-    u = by_name(step_commands(bag, len(offline.u)), "effort", JOINTS)
-    np.testing.assert_allclose(q, offline.x[:, :2], atol=1e-9)
-    np.testing.assert_allclose(dq, offline.x[:, 2:], atol=1e-7)
-    np.testing.assert_allclose(u, offline.u, atol=1e-6 * max(1.0, np.abs(offline.u).max()))
+    q = assert_matches_offline(bag, offline, JOINTS)
     np.testing.assert_allclose(q[0], [0.0, 0.0], atol=1e-12)   # the plant starts standing
     offline_modes = [(round(tr.t * 1e9), tr.mode) for tr in
                      load_scenario("afoftsmc", "session", overrides={"reference": {
