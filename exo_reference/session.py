@@ -204,12 +204,23 @@ class _Channel:
         self.b: list[float] = [value]
         self.d: list[float] = [0.0]
         self.extra: list[object] = [extra]
+        self._arrays: tuple[np.ndarray, ...] | None = None
 
     def copy(self) -> _Channel:
         out = _Channel.__new__(_Channel)
         out.t0, out.a, out.b, out.d, out.extra = (list(self.t0), list(self.a), list(self.b),
                                                   list(self.d), list(self.extra))
+        out._arrays = None
         return out
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """t0, a, b, d and extra as arrays (kept until the channel changes)."""
+        if self._arrays is None:
+            extra = (np.array([np.asarray(e, dtype=float) for e in self.extra])
+                     if self.extra[0] is not None else np.zeros(len(self.extra)))
+            self._arrays = (np.array(self.t0), np.array(self.a), np.array(self.b),
+                            np.array(self.d), extra)
+        return self._arrays
 
     @property
     def target(self) -> float:
@@ -229,6 +240,7 @@ class _Channel:
                 column.pop()
         if d == 0.0:
             a = b
+        self._arrays = None
         self.t0.append(t0)
         self.a.append(a)
         self.b.append(b)
@@ -236,6 +248,7 @@ class _Channel:
         self.extra.append(extra)
 
     def truncate_after(self, t: float) -> None:
+        self._arrays = None
         while len(self.t0) > 1 and self.t0[-1] > t:
             for column in (self.t0, self.a, self.b, self.d, self.extra):
                 column.pop()
@@ -250,9 +263,9 @@ class _Channel:
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
         """Per time: value, first and second derivative, the piece index, tau = t - t0 and
         u in [0, 1]."""
-        t0 = np.array(self.t0)
+        t0, a, b, d, _ = self.arrays()
         k = np.clip(np.searchsorted(t0, t, side="right") - 1, 0, None)
-        a, b, d = np.array(self.a)[k], np.array(self.b)[k], np.array(self.d)[k]
+        a, b, d = a[k], b[k], d[k]
         tau = t - t0[k]
         ramp = d > 0.0
         safe_d = np.where(ramp, d, 1.0)
@@ -637,8 +650,8 @@ class Session:
     def _phases(self, channel: _Channel, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """phi, dphi/dt, d2phi/dt2 at the times t."""
         c, c1, _, k, tau, u = channel.evaluate(t)
-        a, b, d = np.array(channel.a)[k], np.array(channel.b)[k], np.array(channel.d)[k]
-        phi0 = np.array(channel.extra, dtype=float)[k]
+        _, a, b, d, phi0 = channel.arrays()
+        a, b, d, phi0 = a[k], b[k], d[k], phi0[k]
         integral = _smoothstep(u)[3]
         travelled = np.where(d > 0.0, a * tau + (b - a) * (d * integral + np.maximum(tau - d, 0.0)),
                              b * tau)
@@ -679,7 +692,7 @@ class Session:
         r, r1, r2 = tl.rom.evaluate(t)[:3]
         h, h1, h2 = tl.step_height.evaluate(t)[:3]
         w, w1, w2, k = tl.weight.evaluate(t)[:4]
-        hold = np.array([np.asarray(e, dtype=float) for e in tl.weight.extra])[k]
+        hold = tl.weight.arrays()[4][k]
         f = self.gait.shape(phi)
         m, fmin = self._mean, self._knee_min
         p, p1, p2 = h * r, h1 * r + h * r1, h2 * r + 2.0 * h1 * r1 + h * r2

@@ -307,3 +307,21 @@ def test_session_report_has_metrics_per_mode(lockstep_runs, tmp_path):
     owner = np.searchsorted([c[0] for c in changes], k_ns, side="right") - 1
     for mode in steps:
         assert steps[mode] == sum(changes[i][1] == mode for i in owner), mode
+
+
+def test_hardware_reference_stands_until_started(tmp_path, ros_domain):
+    """reference_hardware.yaml (wall clock): the leg is held standing, whatever time passes,
+    until ~/start."""
+    cmd = node_cmd("exo_reference.node", "--params-file", str(config_dir() / "reference_hardware.yaml"))
+    with test_node("therapist", ros_domain) as node, \
+         running(cmd, ros_env(ros_domain), tmp_path / "ref.log") as ref:
+        op = Operator(node)
+        op.spin_until(lambda: op.modes and len(op.windows) >= 2, STARTUP_TIMEOUT_S, "two windows")
+        assert op.modes[0][1:3] == ("standing", "session start")
+        for times, q, dq, ddq in op.windows:
+            assert np.all(q == 0.0) and np.all(dq == 0.0) and np.all(ddq == 0.0)
+        started = op.trigger("start")
+        assert started.success, started.message
+        op.spin_until(lambda: op.modes[-1][1] == "starting", STARTUP_TIMEOUT_S, "starting")
+        op.spin_until(lambda: np.any(op.windows[-1][1] != 0.0), STARTUP_TIMEOUT_S, "the gait")
+        stop(ref)

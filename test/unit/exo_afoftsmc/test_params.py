@@ -30,6 +30,7 @@ FILES = {
     "ftsmc_hardware.yaml": ("exo_controller", CONTROLLER_NODE_PARAMS),
     "plant_sim.yaml": ("exo_plant_sim", PLANT_NODE_PARAMS),
     "reference.yaml": ("exo_reference", REFERENCE_NODE_PARAMS),
+    "reference_hardware.yaml": ("exo_reference", REFERENCE_NODE_PARAMS),
     "robot_ros2_control.yaml": ("exo_plant_sim", PLANT_NODE_PARAMS),
     "cases/nominal.yaml": ("exo_plant_sim", PLANT_NODE_PARAMS),
     "cases/mismatch.yaml": ("exo_plant_sim", PLANT_NODE_PARAMS),
