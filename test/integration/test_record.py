@@ -52,6 +52,7 @@ DEFAULT_TOPIC_TYPES = {
     "/clock": "rosgraph_msgs/msg/Clock",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
     "/exo/estop": "std_msgs/msg/Bool",
+    "/exo_reference/mode": "diagnostic_msgs/msg/DiagnosticArray",
 }
 
 
