@@ -43,6 +43,9 @@ _READ_ONLY = tuple(s.name for s in NODE_PARAMS)
 ROBOT_QOS = qos_profile_system_default
 
 
+#: The node name the ROS graph gives an endpoint whose node has left it.
+_UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
+
 class PlantSimNode(Node):
     prog = "exo_plant_sim"
 
@@ -153,13 +156,21 @@ class PlantSimNode(Node):
         response.message = "start requested"
         return response
 
+    def _live_subscribers(self, publisher) -> int:
+        """Matched subscriptions of nodes that are there: the reader of a node that has just
+        gone (the previous run's controller, in the same domain) can stay matched for a while
+        after its node's name has left the graph; it must not start the run."""
+        named = sum(info.node_name != _UNKNOWN_NODE
+                    for info in self.get_subscriptions_info_by_topic(publisher.topic_name))
+        return min(named, publisher.get_subscription_count())
+
     def try_start(self) -> None:
         if self.running or self.plant is None or not self._start_requested:
             return
-        if self.pub_state.get_subscription_count() < self.p["min_subscribers"]:
+        if self._live_subscribers(self.pub_state) < self.p["min_subscribers"]:
             return
         if (self.pub_clock is not None
-                and self.pub_clock.get_subscription_count() < self.p["clock_subscribers"]):
+                and self._live_subscribers(self.pub_clock) < self.p["clock_subscribers"]):
             return
         self._start_timer.cancel()
         self.running = True

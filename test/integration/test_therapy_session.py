@@ -247,6 +247,22 @@ def test_bad_session_parameters_exit_naming_them(tmp_path, ros_domain, override,
 
 # ------------------------------------------------------------------ scripted, lockstep
 
+def once_per_stamp(bag):
+    """The bag with each state once: a state the plant re-sent (no answer within
+    resend_period, e.g. when the controller is slow to start) is an identical copy."""
+    states, seen = [], {}
+    for entry in bag["/joint_states"]:
+        stamp = ros_io.stamp_to_ns(entry[1].header.stamp)
+        if stamp in seen:
+            first = seen[stamp][1]
+            assert (list(first.position), list(first.velocity), list(first.effort)) == \
+                (list(entry[1].position), list(entry[1].velocity), list(entry[1].effort))
+            continue
+        seen[stamp] = entry
+        states.append(entry)
+    return {**bag, "/joint_states": states}
+
+
 @pytest.fixture(scope="module")
 def lockstep_runs(tmp_path_factory):
     out = tmp_path_factory.mktemp("session")
@@ -261,7 +277,7 @@ def lockstep_runs(tmp_path_factory):
 
 
 def test_scripted_session_is_bit_identical_across_runs(lockstep_runs):
-    a, b = (read_bag(bag) for bag in lockstep_runs)
+    a, b = (once_per_stamp(read_bag(bag)) for bag in lockstep_runs)
     steps = int(round(DURATION / 1e-3))
     for field in ("position", "velocity", "effort"):
         assert np.array_equal(by_name(a["/joint_states"], field, JOINTS),
@@ -275,7 +291,7 @@ def test_scripted_session_is_bit_identical_across_runs(lockstep_runs):
 
 
 def test_scripted_session_over_topics_matches_the_offline_loop(lockstep_runs):
-    bag = read_bag(lockstep_runs[0])
+    bag = once_per_stamp(read_bag(lockstep_runs[0]))
     offline = load_scenario("afoftsmc", "session", duration=DURATION,
                             overrides={"reference": {"session.script": SCRIPT}}).run()
     q = assert_matches_offline(bag, offline, JOINTS)
