@@ -46,6 +46,7 @@ ROBOT_QOS = qos_profile_system_default
 #: The node name the ROS graph gives an endpoint whose node has left it.
 _UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
 
+
 class PlantSimNode(Node):
     prog = "exo_plant_sim"
 

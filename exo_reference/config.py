@@ -59,8 +59,6 @@ SESSION_PARAMS = [
     ParamSpec("session.command_lead", _SESSION_DEFAULTS.command_lead, "a command takes effect "
               "this long after it is received [s] (the reference must reach the controller first)",
               0.0, 10.0),
-    ParamSpec("session.stop_on", ["fault", "e-stop", "stale states"], "controller modes on "
-              "/diagnostics that force standing with the reference frozen", length=None),
 ]
 
 
@@ -80,7 +78,8 @@ def gait_config(overrides: Mapping[str, Any] | None = None) -> GaitConfig:
 
 def session_config(values: Mapping[str, Any]) -> SessionConfig:
     """The SessionConfig of the flat ``session.*`` parameters (defaults for those missing)."""
-    p = resolve(SESSION_PARAMS, {k: v for k, v in values.items() if k.startswith("session.")})
+    names = {s.name for s in SESSION_PARAMS}
+    p = resolve(SESSION_PARAMS, {k: v for k, v in values.items() if k in names})
     return SessionConfig(standing=tuple(p["session.standing"]),
                          start_steps=p["session.start_steps"], stop_steps=p["session.stop_steps"],
                          stop_phases=tuple(p["session.stop_phases"]),
@@ -106,4 +105,7 @@ REFERENCE_NODE_PARAMS = REFERENCE_CORE_PARAMS + [
     ParamSpec("point_spacing", 0.001, "time between trajectory points [s]", 1e-4, 1.0),
     ParamSpec("sample_rate", 100.0, "rate of the sampled JointState reference [Hz] (0 = off)",
               0.0, 10000.0),
+    ParamSpec("session.stop_on", ["fault", "e-stop", "stale states"], "controller modes on "
+              "/diagnostics that force a session to standing with the reference frozen",
+              length=None),
 ]

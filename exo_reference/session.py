@@ -206,13 +206,6 @@ class _Channel:
         self.extra: list[object] = [extra]
         self._arrays: tuple[np.ndarray, ...] | None = None
 
-    def copy(self) -> _Channel:
-        out = _Channel.__new__(_Channel)
-        out.t0, out.a, out.b, out.d, out.extra = (list(self.t0), list(self.a), list(self.b),
-                                                  list(self.d), list(self.extra))
-        out._arrays = None
-        return out
-
     def arrays(self) -> tuple[np.ndarray, ...]:
         """t0, a, b, d and extra as arrays (kept until the channel changes)."""
         if self._arrays is None:
@@ -286,14 +279,6 @@ class _Timeline:
         self.weight = _Channel(0.0, np.array(session.config.standing))
         self.events: list[tuple[float, str, str, bool]] = [(0.0, "standing", "session start", False)]
         self.halted = False
-
-    def copy(self) -> _Timeline:
-        out = _Timeline.__new__(_Timeline)
-        out.cadence, out.rom, out.step_height, out.weight = (
-            self.cadence.copy(), self.rom.copy(), self.step_height.copy(), self.weight.copy())
-        out.events = list(self.events)
-        out.halted = self.halted
-        return out
 
     def factor(self, name: str) -> _Channel:
         return getattr(self, name)

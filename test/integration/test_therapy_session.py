@@ -82,22 +82,36 @@ class Operator:
     def on_sample(self, msg: JointState) -> None:
         self.sample_ns = max(self.sample_ns, ros_io.stamp_to_ns(msg.header.stamp))
 
-    def spin_until(self, condition, timeout: float, what: str) -> None:
+    def spin_until(self, condition, timeout: float, what: str, again=None) -> None:
+        """Spin until ``condition()``; ``again`` (if given) is called every 0.2 s meanwhile."""
         deadline = time.monotonic() + timeout
+        retry = time.monotonic() + 0.2
         while not condition():
             if time.monotonic() > deadline:
                 raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+            if again is not None and time.monotonic() > retry:
+                again()
+                retry = time.monotonic() + 0.2
             self.executor.spin_once(timeout_sec=0.01)
 
     def advance_to(self, seconds: float) -> None:
         """Simulated time moves on in 10 ms ticks; each tick is awaited until the reference
-        node has taken it (its sampled reference carries the tick's stamp)."""
+        node has taken it (its sampled reference carries the tick's stamp). rclpy takes /clock
+        best effort, so a tick not taken is sent again; and its sim-time timer now and then
+        skips a period (about 1 in 1500 here), so after three sends the next tick goes out."""
         target = round(seconds * 1e9)
         while self.t_ns < target:
             self.t_ns = min(self.t_ns + TICK_NS, target)
-            self.clock.publish(Clock(clock=ros_io.ns_to_stamp(self.t_ns)))
-            self.spin_until(lambda: self.sample_ns >= self.t_ns, STARTUP_TIMEOUT_S,
-                            f"the reference at t = {self.t_ns} ns")
+            tick = Clock(clock=ros_io.ns_to_stamp(self.t_ns))
+            sends = [tick]
+            self.clock.publish(tick)
+
+            def again() -> None:
+                sends.append(tick)
+                self.clock.publish(tick)
+
+            self.spin_until(lambda: self.sample_ns >= self.t_ns or len(sends) > 3,
+                            STARTUP_TIMEOUT_S, f"the reference at t = {self.t_ns} ns", again)
 
     def call(self, srv_type, name: str, request=None):
         client = self.node.create_client(srv_type, name)
