@@ -933,25 +933,32 @@ def _sweep_cell(row, joint: str) -> str:
     return text
 
 
+def _agg_figure(rows: int, cols: int, size: tuple[float, float]) -> tuple[Any, np.ndarray]:
+    """A figure on its own Agg canvas, with a rows x cols grid of axes: no pyplot, so the
+    caller's matplotlib backend and figure list are left alone."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(rows, cols, squeeze=False)
+
+
 def boxplot_figure(rows: Sequence[Mapping[str, Any]], path: Path,
                    controllers: Sequence[str] = CONTROLLERS) -> None:
     """Box plots (log axis) of RMSE, MTE, RMS torque and chattering per joint and controller;
     runs with a non-finite value are left out of the box and counted under it. More than three
     controllers (variants): one row per metric, hip and knee side by side, names on the
     bottom row."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     many = len(controllers) > 3
     if many:
-        fig, grid = plt.subplots(len(REPORT_METRICS), len(JOINTS), squeeze=False,
-                                 figsize=(max(9.0, 0.55 * len(controllers) * len(JOINTS) + 1.5),
-                                          2.1 * len(REPORT_METRICS) + 1.6))
+        fig, grid = _agg_figure(len(REPORT_METRICS), len(JOINTS),
+                                (max(9.0, 0.55 * len(controllers) * len(JOINTS) + 1.5),
+                                 2.1 * len(REPORT_METRICS) + 1.6))
         axes = [[grid[m][j] for m in range(len(REPORT_METRICS))] for j in range(len(JOINTS))]
     else:
-        fig, grid = plt.subplots(len(JOINTS), len(REPORT_METRICS), figsize=(13, 5.2),
-                                 squeeze=False)
+        fig, grid = _agg_figure(len(JOINTS), len(REPORT_METRICS), (13, 5.2))
         axes = [list(r) for r in grid]
     for j, joint in enumerate(JOINTS):
         for m, metric in enumerate(REPORT_METRICS):
@@ -987,20 +994,16 @@ def boxplot_figure(rows: Sequence[Mapping[str, Any]], path: Path,
                  fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=72)
-    plt.close(fig)
 
 
 def sweep_figure(rows: Sequence[Mapping[str, Any]], path: Path,
                  cases: Sequence[str] = CASES) -> None:
     """AFOFTSMC RMSE against each swept parameter; the paper's value dashed, CSMC's RMSE on
     the same case and joint dotted."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     colors = {case: f"C{i}" for i, case in enumerate(cases)}
     styles = {"hip": "-", "knee": "--"}
-    fig, axes = plt.subplots(2, 3, figsize=(11, 6.2), squeeze=False)
+    fig, axes = _agg_figure(2, 3, (11, 6.2))
     for ax, (key, (name, values, paper, log)) in zip(axes.flat, SWEEP.items()):
         for case in cases:
             for joint in JOINTS:
@@ -1040,7 +1043,6 @@ def sweep_figure(rows: Sequence[Mapping[str, Any]], path: Path,
                  "x: diverged)", fontsize=10)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
     fig.savefig(path, dpi=72)
-    plt.close(fig)
 
 
 def distributions_markdown(study: Study) -> str:

@@ -553,3 +553,18 @@ def test_glance_table_and_variant_outputs(tmp_path):
     assert "Every draw runs all 2 controllers" in report and "× CSMC hip" in report
     with open(tmp_path / "variants.csv") as fh:
         assert [r["controller"] for r in csv.DictReader(fh)] == list(st.controllers)
+
+
+def test_figures_leave_the_callers_matplotlib_state_alone(serial, tmp_path):
+    """No pyplot in the library: the caller's backend and figure list are untouched."""
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    before = matplotlib.get_backend()
+    matplotlib.use("svg")
+    try:
+        mc.boxplot_figure(serial.rows, tmp_path / "box.png")
+        assert matplotlib.get_backend() == "svg" and plt.get_fignums() == []
+    finally:
+        matplotlib.use(before)
+    assert (tmp_path / "box.png").read_bytes()[:4] == b"\x89PNG"
