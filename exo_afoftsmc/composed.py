@@ -31,6 +31,7 @@ from rclpy.executors import ExternalShutdownException
 from exo_afoftsmc import ros_io
 from exo_afoftsmc.config_files import case_file, config_dir
 from exo_afoftsmc.errors import ExoError, ParameterError
+from exo_afoftsmc.param_spec import split_override
 from exo_afoftsmc.sliding_mode import CONTROLLER_TYPES
 
 ROLES = {"reference": "exo_reference", "controller": "exo_controller", "plant": "exo_plant_sim"}
@@ -53,11 +54,11 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         ap.error("--recorders must be >= 0")
     args.overrides = {}
     for item in args.param:
-        role, sep, rest = item.partition(":")
-        name, eq, value = rest.partition("=")
-        if not sep or role not in ROLES or not eq or not name:
-            ap.error(f"-p {item!r}: expected NODE:NAME=VALUE with NODE in {', '.join(ROLES)}")
-        args.overrides.setdefault(role, {})[name] = yaml.safe_load(value)
+        try:
+            role, name, value = split_override(item, ROLES, "NODE")
+            args.overrides.setdefault(role, {})[name] = yaml.safe_load(value)
+        except (ParameterError, yaml.YAMLError) as exc:
+            ap.error(str(exc))
     return args
 
 

@@ -31,7 +31,8 @@ from typing import Sequence
 import yaml
 
 from exo_afoftsmc.config_files import CASES, case_file, config_dir
-from exo_afoftsmc.errors import ExoError
+from exo_afoftsmc.errors import ExoError, ParameterError
+from exo_afoftsmc.param_spec import split_override
 from exo_afoftsmc.sliding_mode import CONTROLLER_TYPES
 
 NODES = {  # role -> (module, node name)
@@ -299,10 +300,10 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         ap.error("--duration must be > 0")
     overrides: dict[str, list[str]] = {}
     for item in args.param:
-        role, sep, rest = item.partition(":")
-        if not sep or role not in NODES or "=" not in rest:
-            ap.error(f"-p {item!r}: expected NODE:NAME=VALUE with NODE in {', '.join(NODES)}")
-        name, _, value = rest.partition("=")
+        try:
+            role, name, value = split_override(item, NODES, "NODE")
+        except ParameterError as exc:
+            ap.error(str(exc))
         overrides.setdefault(role, []).append(f"{name}:={value}")
     args.overrides = overrides
     return args

@@ -22,8 +22,9 @@ from typing import Any, Sequence, TextIO
 import yaml
 
 from exo_afoftsmc.config_files import CASES, PAPER_CASES
-from exo_afoftsmc.errors import ExoError
+from exo_afoftsmc.errors import ExoError, ParameterError
 from exo_afoftsmc.metrics import PAPER_TABLE1, PAPER_TABLE1_FLAGS, JointMetrics
+from exo_afoftsmc.param_spec import split_override
 from exo_afoftsmc.scenario import PARTS, Scenario, load_scenario
 from exo_afoftsmc.sliding_mode import CONTROLLER_TYPES
 
@@ -43,14 +44,10 @@ class _Parser(argparse.ArgumentParser):
 
 def parse_override(text: str) -> tuple[str, str, Any]:
     """``part:name=value`` (or ``part:name:=value``) → (part, name, YAML-parsed value)."""
-    part, sep, rest = text.partition(":")
-    name, eq, raw = rest.partition("=")
-    name = name.removesuffix(":").strip()
-    if not sep or not eq or not name:
-        raise UsageError(f"-p {text!r}: expected part:name=value with part one of "
-                         + ", ".join(PARTS))
-    if part not in PARTS:
-        raise UsageError(f"-p {text!r}: unknown part {part!r} (one of {', '.join(PARTS)})")
+    try:
+        part, name, raw = split_override(text, PARTS)
+    except ParameterError as exc:
+        raise UsageError(str(exc)) from None
     if part == "controller" and name == "controller_type":
         raise UsageError(f"-p {text!r}: choose the controllers with --compare")
     try:

@@ -107,3 +107,20 @@ def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
         else:
             out[name] = value
     return out
+
+
+def split_override(text: str, parts: Iterable[str], label: str = "PART") -> tuple[str, str, str]:
+    """A command line's ``-p PART:NAME=VALUE`` (or ROS's ``PART:NAME:=VALUE``) split into
+    (part, name, value text); the value may itself hold ``=`` or ``:``. ParameterError, naming
+    the item, when it is malformed or PART is not one of ``parts``."""
+    parts = list(parts)
+    part, sep, rest = text.partition(":")
+    name, eq, value = rest.partition("=")
+    name = name.removesuffix(":").strip()
+    if not sep or not eq or not name:
+        raise ParameterError("-p", f"{label}:NAME=VALUE with {label} one of {', '.join(parts)}",
+                             text)
+    if part not in parts:
+        raise ParameterError("-p", f"a known {label} (unknown part {part!r}; one of "
+                             f"{', '.join(parts)})", text)
+    return part, name, value

@@ -88,7 +88,7 @@ def test_ctrl_c_stops_every_node_and_closes_the_bag(tmp_path):
 @pytest.mark.parametrize("args,message", [
     (["--case", "nosuchcase"], "unknown case 'nosuchcase'"),
     (["--duration", "-1"], "--duration must be > 0"),
-    (["-p", "plant=duration"], "expected NODE:NAME=VALUE"),
+    (["-p", "plant=duration"], "NODE:NAME=VALUE with NODE one of"),
     (["--controller", "pid"], "invalid choice"),
 ])
 def test_bad_command_line_exits_2(tmp_path, args, message):

@@ -343,3 +343,18 @@ def test_plant_yaml_is_the_papers_scenario():
     assert p["leg.height"] == 1.814 and p["leg.mass"] == 72.6
     c = controller_file("afoftsmc.yaml")
     assert (c["model.height"], c["model.mass"]) == (p["leg.height"], p["leg.mass"])
+
+
+def test_one_parser_splits_every_tools_part_overrides():
+    from exo_afoftsmc.param_spec import split_override
+    parts = ("controller", "plant")
+    assert split_override("plant:damping=[1.0, 0.5]", parts) == ("plant", "damping", "[1.0, 0.5]")
+    assert split_override("plant:torque_limit:=[.inf, 50]", parts) == \
+        ("plant", "torque_limit", "[.inf, 50]")
+    assert split_override("controller:gait.source=/a:b=c.csv", parts) == \
+        ("controller", "gait.source", "/a:b=c.csv")
+    for bad in ("plant=damping", "plant:=1", "plant:damping"):
+        with pytest.raises(ParameterError, match="PART:NAME=VALUE with PART one of controller, plant"):
+            split_override(bad, parts)
+    with pytest.raises(ParameterError, match="unknown part 'robot'"):
+        split_override("robot:x=1", parts, "NODE")

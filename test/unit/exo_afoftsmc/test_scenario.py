@@ -244,7 +244,7 @@ def test_offline_overrides_reach_the_runs():
     (["--duration", "abc"], "--duration"),
     (["--duration", "0"], "--duration"),
     (["--frobnicate"], "unrecognized"),
-    (["-p", "plant:mass_scale"], "part:name=value"),
+    (["-p", "plant:mass_scale"], "PART:NAME=VALUE with PART one of"),
     (["-p", "robot:mass_scale=1"], "robot"),
     (["-p", "plant:nope=1"], "nope"),
     (["-p", "plant:mass_scale=abc"], "mass_scale"),
