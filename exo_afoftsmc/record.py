@@ -2,7 +2,7 @@
 
 Usage::
 
-    exo_record [--output DIR] [--topics T [T ...]] [--compression zstd|lz4] [--ros-args ...]
+    exo_record [--output DIR] [--topics T [T ...]] [--compression zstd|none] [--ros-args ...]
     exo_record --repair BAG
 
 Messages are never deserialised: each callback gets the serialized bytes (``raw=True``) and
@@ -36,7 +36,8 @@ from rclpy.utilities import remove_ros_args
 from std_srvs.srv import Trigger
 
 from exo_afoftsmc.bag_io import (
-    DEFAULT_CHUNK_SIZE, BagWriter, known_type, normalize_msgtype, repair_bag,
+    COMPRESSIONS, DEFAULT_CHUNK_SIZE, MAX_CHUNK_SIZE, BagWriter, known_type, normalize_msgtype,
+    repair_bag,
 )
 from exo_afoftsmc.errors import BagError
 from exo_afoftsmc.ros_io import StopRequest
@@ -75,10 +76,11 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
                         help="bag directory to create (default bags/<YYYYmmdd-HHMMSS>)")
     parser.add_argument("--topics", "-t", nargs="+", default=None, metavar="TOPIC",
                         help="topics to record, optionally TOPIC:TYPE (default: the exo topics)")
-    parser.add_argument("--compression", choices=("zstd", "lz4"), default="zstd",
-                        help="MCAP chunk compression (default zstd)")
+    parser.add_argument("--compression", choices=COMPRESSIONS, default="zstd",
+                        help="MCAP chunk compression (default zstd; rosbags writes no lz4)")
     parser.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE, metavar="BYTES",
-                        help="MCAP chunk size: the most a SIGKILL can lose (default 1 MiB)")
+                        help="MCAP chunk size: the most a SIGKILL can lose (default and "
+                             f"maximum {MAX_CHUNK_SIZE} bytes)")
     parser.add_argument("--repair", type=Path, default=None, metavar="BAG",
                         help="repair a bag cut short (no metadata.yaml / summary) and exit")
     return parser.parse_args(list(argv))

@@ -135,9 +135,10 @@ def test_sigint_closes_a_complete_bag_with_every_message(run):
 
     assert run.positions(bag) == [float(i) for i in range(2000)]
     meta = bag_metadata(bag)
-    assert meta["version"] == 9 and meta["ros_distro"] == "jazzy"
+    assert meta["version"] == 9 and meta["ros_distro"] == "rosbags"
     assert meta["storage_identifier"] == "mcap"
-    assert meta["relative_file_paths"] == ["run_sigint_0.mcap"]
+    assert meta["relative_file_paths"] == ["run_sigint.mcap"]
+    assert meta["compression_mode"] == "" and meta["compression_format"] == ""
     topics = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
     assert {name: t["topic_metadata"]["type"] for name, t in topics.items()} == \
         DEFAULT_TOPIC_TYPES
@@ -155,7 +156,7 @@ def test_sigint_closes_a_complete_bag_with_every_message(run):
 
 def test_sigterm_closes_the_bag_cleanly(run):
     bag = run.dir / "run_sigterm"
-    with running(run.recorder_cmd(bag, "--compression", "lz4"), run.env, run.log) as proc:
+    with running(run.recorder_cmd(bag, "--compression", "none"), run.env, run.log) as proc:
         wait_for_line(proc, r"recording to")
         with test_node("pub_sigterm", run.domain) as node:
             run.publish_all(node, "/joint_states", 500)
@@ -165,7 +166,7 @@ def test_sigterm_closes_the_bag_cleanly(run):
     assert run.positions(bag) == [float(i) for i in range(500)]
     info = bag_io.bag_info(bag)
     assert info["complete"] and info["has_metadata_yaml"]
-    assert info["compression"] == "lz4"
+    assert info["compression"] == ""
     assert info["topics"]["/joint_states"]["count"] == 500
 
 
@@ -207,7 +208,7 @@ def test_sigkill_then_repair_recovers_up_to_the_last_chunk(run):
         assert [bytes(d) for c, _, d in reader.messages() if c.topic == "/joint_states"] == \
             before
     assert counts["/joint_states"] == len(before)
-    assert (bag / "run_kill_0.mcap.damaged").exists()
+    assert (bag / "run_kill.mcap.damaged").exists()
     assert bag_metadata(bag)["message_count"] == sum(counts.values())
 
 
@@ -257,3 +258,16 @@ def test_existing_output_is_refused(run):
     assert result.returncode != 0
     assert "refusing to overwrite" in result.stderr and str(bag) in result.stderr
     assert (bag / "metadata.yaml").read_text() == "keep me"
+
+
+def test_lz4_and_oversized_chunks_are_refused_before_recording(run, capsys):
+    from exo_afoftsmc import record
+    with pytest.raises(SystemExit) as err:
+        record.parse_args(["--compression", "lz4"])
+    assert err.value.code == 2
+    assert "invalid choice: 'lz4'" in capsys.readouterr().err
+    bag = run.dir / "too_big"
+    result = subprocess.run(run.recorder_cmd(bag, "--chunk-size", str(4 << 20)), env=run.env,
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 1 and "chunk_size" in result.stderr
+    assert not bag.exists()
