@@ -26,7 +26,8 @@ import threading
 from dataclasses import dataclass, field
 from operator import itemgetter
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Mapping, Sequence, Union
+from enum import Enum
+from typing import Any, Iterable, Iterator, Mapping, Sequence, TypeVar, Union
 
 import yaml
 import zstandard
@@ -47,18 +48,8 @@ from rosbags.typesys import Stores, get_typestore
 from exo_afoftsmc.errors import BagError
 
 __all__ = [
-    "BagMessage",
-    "BagWriter",
-    "QOS_PRESETS",
-    "bag_info",
-    "deserialize",
-    "qos_profile",
-    "read_messages",
-    "read_raw",
-    "repair_bag",
-    "serialize",
-    "to_qos",
-    "typestore",
+    "BagMessage", "BagWriter", "QOS_PRESETS", "bag_info", "deserialize", "qos_profile",
+    "read_messages", "read_raw", "repair_bag", "serialize", "to_qos", "typestore",
 ]
 
 METADATA_FILE = "metadata.yaml"
@@ -75,18 +66,12 @@ _READ_ERRORS = (ReaderError, McapError, OSError, struct.error, ValueError, KeyEr
                 TypeError, RuntimeError, zstandard.ZstdError)
 
 QosSpec = Union[str, Mapping[str, Any], Sequence[Mapping[str, Any]]]
+EnumT = TypeVar("EnumT", bound=Enum)
 
 
 # --------------------------------------------------------------------------- QoS profiles
 
-_INFINITE = {"sec": 9223372036, "nsec": 854775807}
-_POLICIES = {
-    "history": ("keep_last", "keep_all", "system_default", "unknown"),
-    "reliability": ("reliable", "best_effort", "system_default", "best_available", "unknown"),
-    "durability": ("volatile", "transient_local", "system_default", "best_available", "unknown"),
-    "liveliness": ("automatic", "manual_by_topic", "system_default", "best_available", "unknown"),
-}
-_DURATIONS = ("deadline", "lifespan", "liveliness_lease_duration")
+_INFINITE_NS = 2**63 - 1  # rmw's infinite duration: {sec: 9223372036, nsec: 854775807}
 _QOS_KEYS = (
     "history", "depth", "reliability", "durability", "deadline", "lifespan",
     "liveliness", "liveliness_lease_duration", "avoid_ros_namespace_conventions",
@@ -104,18 +89,24 @@ QOS_PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-def _duration(name: str, value: Any) -> dict[str, int]:
+def _duration(name: str, value: Any) -> QosTime:
     if isinstance(value, Mapping) and set(value) == {"sec", "nsec"}:
-        return {"sec": int(value["sec"]), "nsec": int(value["nsec"])}
+        return QosTime(int(value["sec"]), int(value["nsec"]))
     if isinstance(value, int) and not isinstance(value, bool) and value >= 0:
-        if value >= _INFINITE["sec"] * 10**9 + _INFINITE["nsec"]:
-            return dict(_INFINITE)
-        return {"sec": value // 10**9, "nsec": value % 10**9}
+        return QosTime(*divmod(min(value, _INFINITE_NS), 10**9))
     raise BagError(f"qos.{name}", f"must be {{sec, nsec}} or nanoseconds >= 0, got {value!r}")
 
 
-def qos_profile(spec: str | Mapping[str, Any]) -> dict[str, Any]:
-    """A complete rosbag2 (format 9) QoS profile from a preset name or a partial mapping.
+def _policy(enum: type[EnumT], name: str, value: Any) -> EnumT:
+    try:
+        return enum[str(value).upper()]
+    except KeyError:
+        allowed = [member.name.lower() for member in enum]
+        raise BagError(f"qos.{name}", f"must be one of {allowed}, got {value!r}") from None
+
+
+def to_qos(spec: str | Mapping[str, Any]) -> Qos:
+    """rosbags' :class:`~rosbags.interfaces.Qos` of a preset name or a partial mapping.
 
     Presets: ``reliable``, ``keep_all``, ``transient_local``, ``sensor_data``. A mapping is laid
     over ``reliable``; policies are rmw strings (``keep_last``, ``best_effort`` ...), durations
@@ -128,38 +119,28 @@ def qos_profile(spec: str | Mapping[str, Any]) -> dict[str, Any]:
     unknown = set(spec) - set(_QOS_KEYS)
     if unknown:
         raise BagError("qos", f"unknown keys {sorted(unknown)}; allowed {list(_QOS_KEYS)}")
-    merged: dict[str, Any] = {
-        **QOS_PRESETS["reliable"], "deadline": _INFINITE, "lifespan": _INFINITE,
-        "liveliness": "automatic", "liveliness_lease_duration": _INFINITE,
-        "avoid_ros_namespace_conventions": False, **spec,
-    }
-    for name, allowed in _POLICIES.items():
-        if merged[name] not in allowed:
-            raise BagError(f"qos.{name}", f"must be one of {allowed}, got {merged[name]!r}")
-    depth = merged["depth"]
+    p: dict[str, Any] = {**QOS_PRESETS["reliable"], "liveliness": "automatic", **spec}
+    depth = p["depth"]
     if isinstance(depth, bool) or not isinstance(depth, int) or depth < 0:
         raise BagError("qos.depth", f"must be an integer >= 0, got {depth!r}")
-    for name in _DURATIONS:
-        merged[name] = _duration(name, merged[name])
-    merged["avoid_ros_namespace_conventions"] = bool(merged["avoid_ros_namespace_conventions"])
-    return {key: merged[key] for key in _QOS_KEYS}
+    deadline, lifespan, lease = (_duration(key, p.get(key, _INFINITE_NS)) for key in
+                                 ("deadline", "lifespan", "liveliness_lease_duration"))
+    return Qos(_policy(QosHistory, "history", p["history"]), depth,
+               _policy(QosReliability, "reliability", p["reliability"]),
+               _policy(QosDurability, "durability", p["durability"]), deadline, lifespan,
+               _policy(QosLiveliness, "liveliness", p["liveliness"]), lease,
+               bool(p.get("avoid_ros_namespace_conventions", False)))
 
 
-def to_qos(profiles: QosSpec) -> list[Qos]:
-    """rosbags' :class:`~rosbags.interfaces.Qos` of a preset, a mapping or a list of mappings
-    (one per publisher), each completed by :func:`qos_profile`."""
-    if isinstance(profiles, (str, Mapping)):
-        profiles = [profiles]
-    out = []
-    for spec in profiles:
-        p = qos_profile(spec)
-        out.append(Qos(
-            QosHistory[p["history"].upper()], p["depth"],
-            QosReliability[p["reliability"].upper()], QosDurability[p["durability"].upper()],
-            QosTime(**p["deadline"]), QosTime(**p["lifespan"]),
-            QosLiveliness[p["liveliness"].upper()], QosTime(**p["liveliness_lease_duration"]),
-            p["avoid_ros_namespace_conventions"]))
-    return out
+def qos_profile(spec: str | Mapping[str, Any]) -> dict[str, Any]:
+    """The complete rosbag2 (format 9) QoS mapping of :func:`to_qos`."""
+    return dump_qos_v9([to_qos(spec)])[0]
+
+
+def _qos_list(profiles: QosSpec) -> list[Qos]:
+    """One Qos per publisher: a preset, a mapping or a list of them."""
+    return [to_qos(p) for p in ([profiles] if isinstance(profiles, (str, Mapping))
+                                else profiles)]
 
 
 # --------------------------------------------------------------------------- message types
@@ -320,7 +301,7 @@ class BagWriter:
         msgtype = normalize_msgtype(msgtype)
         _require_known_type(msgtype, topic)
         text, rihs01 = _definition(msgtype)
-        profiles = to_qos(qos)
+        profiles = _qos_list(qos)
         with self._lock:
             self._check_open()
             known = self._connections.get(topic)

@@ -23,6 +23,7 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, MessageIndex
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.records import Message as McapMessage
+from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.interfaces import QosDurability, QosReliability
@@ -520,3 +521,31 @@ def test_bag_cut_short_is_read_in_time_order_with_ties_in_write_order(tmp_path):
     got = [(m.t_ns, m.data) for m in bag_io.read_raw(crashed)]
     assert got == [(t, d) for _, t, d in sorted(kept, key=lambda m: m[1])]
     assert len({t for t, _ in got}) < len(got)
+
+
+def test_lz4_bag_of_the_earlier_writer_reads_whole_cut_short_and_repaired(tmp_path):
+    old = tmp_path / "old"
+    old.mkdir()
+    text, _ = bag_io.typestore().generate_msgdef(JS, ros_version=2)
+    with open(old / "old_0.mcap", "wb") as handle:
+        writer = McapWriter(handle, chunk_size=2048, compression=CompressionType.LZ4)
+        writer.start(profile="ros2")
+        schema = writer.register_schema(JS, "ros2msg", text.encode())
+        channel = writer.register_channel("/joint_states", "cdr", schema, {
+            "offered_qos_profiles": "", "topic_type_hash": JAZZY_HASHES[JS]})
+        for i in range(600):
+            writer.add_message(channel, log_time=T0 + i, publish_time=T0 + i,
+                               data=joint_state(i))
+        writer.finish()
+    assert [m.data for m in bag_io.read_raw(old)] == [joint_state(i) for i in range(600)]
+    assert bag_io.bag_info(old)["compression"] == "lz4"
+    data = (old / "old_0.mcap").read_bytes()
+    (old / "old_0.mcap").write_bytes(data[:len(data) // 2])
+    kept = [m.data for m in bag_io.read_raw(old)]
+    assert 0 < len(kept) < 600 and kept == [joint_state(i) for i in range(len(kept))]
+    report = bag_io.repair_bag(old)
+    assert report["message_count"] == len(kept) and report["file"] == str(old / "old.mcap")
+    assert not (old / "old_0.mcap").exists() and (old / "old_0.mcap.damaged").exists()
+    with RosbagsReader(old) as reader:
+        assert [bytes(d) for _, _, d in reader.messages()] == kept
+        assert reader.connections[0].digest == JAZZY_HASHES[JS]
