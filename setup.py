@@ -94,7 +94,8 @@ setup(
         (f'lib/{PACKAGE_NAME}', [f'scripts/{name}' for name in CONSOLE_SCRIPTS]),
     ],
     # Every distribution the code imports (test_packaging.py checks the imports against this
-    # list and package.xml); lz4 and zstandard are imported by bag_io.py directly.
+    # list and package.xml); zstandard is imported by bag_io.py directly, lz4 is what mcap and
+    # rosbags read lz4 chunks with.
     install_requires=[
         'numpy',
         'pyyaml',
