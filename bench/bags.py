@@ -3,7 +3,8 @@
 Recorder: ``exo_record`` (a real process) records a publisher process that sends the
 controller's internals message (a 22-entry JointState, the largest per-step message) at a
 paced rate; lost = sent − in the bag. Baseline: the same serialized messages written straight
-to an MCAP bag by rosbags' ``Writer`` (no middleware), and by our ``BagWriter`` alone.
+to an MCAP bag by rosbags' ``Writer`` (no middleware), and by our ``BagWriter`` alone, both with
+the same chunk compression (zstd, and none).
 
 Analyzer: ``analysis.load_run`` on a recorded run bag (every topic decoded, aligned per step),
 against a raw read of the same bag (every message's bytes, no decoding) with our reader and
@@ -64,38 +65,85 @@ def _payloads(count: int) -> list[bytes]:
     return [base[k % len(base)] for k in range(count)]
 
 
-def raw_writes(count: int, repeats: int = 3) -> dict:
-    """msgs/s writing ``count`` serialized internals messages: rosbags Writer (MCAP) and our
-    BagWriter (zstd, as the recorder), no middleware. Best of ``repeats``."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore
+#: The writers raw_writes times, each with the chunk compression of its name.
+WRITERS = ("rosbags Writer (zstd)", "BagWriter (zstd, as exo_record)",
+           "rosbags Writer (none)", "BagWriter (none)")
 
+
+def _rosbags_write(path: Path, data: list[bytes], compression: str) -> None:
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+
+    from exo_afoftsmc.bag_io import typestore
+    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    if compression == "zstd":
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    with writer:
+        conn = writer.add_connection(TOPIC, MSGTYPE, typestore=typestore())
+        write = writer.write
+        for k, d in enumerate(data):
+            write(conn, k * 1_000_000, d)
+
+
+def _bagwriter_write(path: Path, data: list[bytes], compression: str) -> None:
     from exo_afoftsmc.bag_io import BagWriter
+    with BagWriter(path, compression=compression) as bw:
+        bw.add_topic(TOPIC, MSGTYPE)
+        write = bw.write
+        for k, d in enumerate(data):
+            write(TOPIC, k * 1_000_000, d)
+
+
+def raw_writes(count: int, repeats: int = 3) -> dict:
+    """msgs/s writing ``count`` serialized internals messages, no middleware: rosbags' plain
+    Writer and our BagWriter (on it: flush per chunk, lock, checks), each with zstd chunks and
+    with none. Best of ``repeats``; the writers alternate within each repeat."""
+    from exo_afoftsmc.bag_io import typestore
+    typestore()
     data = _payloads(count)
-    store = get_typestore(Stores.ROS2_JAZZY)
-    best = {"rosbags Writer (MCAP, uncompressed)": 0.0, "BagWriter (zstd, as exo_record)": 0.0}
+    fns = (_rosbags_write, _bagwriter_write) * 2
+    comps = ("zstd", "zstd", "none", "none")
+    best = dict.fromkeys(WRITERS, 0.0)
     for _ in range(repeats):
-        with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
-            writer = Writer(Path(tmp) / "rosbags", version=9, storage_plugin=StoragePlugin.MCAP)
-            with writer:
-                conn = writer.add_connection(TOPIC, MSGTYPE, typestore=store)
-                write = writer.write
-                for k, d in enumerate(data):
-                    write(conn, k * 1_000_000, d)
-            rate = count / (time.perf_counter() - t0)
-            best["rosbags Writer (MCAP, uncompressed)"] = max(
-                best["rosbags Writer (MCAP, uncompressed)"], rate)
-            t0 = time.perf_counter()
-            with BagWriter(Path(tmp) / "ours") as bw:
-                bw.add_topic(TOPIC, MSGTYPE)
-                write = bw.write
-                for k, d in enumerate(data):
-                    write(TOPIC, k * 1_000_000, d)
-            rate = count / (time.perf_counter() - t0)
-            best["BagWriter (zstd, as exo_record)"] = max(best["BagWriter (zstd, as exo_record)"],
-                                                          rate)
+        for name, fn, comp in zip(WRITERS, fns, comps):
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                fn(Path(tmp) / "bag", data, comp)
+                best[name] = max(best[name], count / (time.perf_counter() - t0))
     return best
+
+
+def raw_reads(count: int, repeats: int = 3) -> dict:
+    """Seconds reading back a zstd bag of ``count`` internals messages (written by BagWriter):
+    bag_io.read_raw, rosbags' Reader, and bag_io.read_raw on the same file cut short by one
+    byte (mcap's stream reader). Best of ``repeats``."""
+    from rosbags.rosbag2 import Reader
+
+    from exo_afoftsmc import bag_io
+    out: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        bag = Path(tmp) / "bag"
+        _bagwriter_write(bag, _payloads(count), "zstd")
+        cut = Path(tmp) / "cut"
+        cut.mkdir()
+        data = (bag / "bag.mcap").read_bytes()
+        (cut / "cut.mcap").write_bytes(data[:-1])
+
+        def rosbags_raw() -> int:
+            with Reader(bag) as reader:
+                return sum(1 for _ in reader.messages())
+
+        for name, fn in (("bag_io.read_raw (complete: rosbags Reader)",
+                          lambda: sum(1 for _ in bag_io.read_raw(bag))),
+                         ("rosbags Reader", rosbags_raw),
+                         ("bag_io.read_raw (cut short: mcap StreamReader)",
+                          lambda: sum(1 for _ in bag_io.read_raw(cut)))):
+            best, n = float("inf"), 0
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                n = fn()
+                best = min(best, time.perf_counter() - t0)
+            out[name] = {"s": best, "messages": n, "msgs_per_s": n / best}
+    return out
 
 
 def analyzer(bag: Path, repeats: int = 3) -> dict:

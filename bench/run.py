@@ -42,7 +42,7 @@ from common import (BENCH, PYTHON, REPO, Section, bench_domain, children, fmt, l
                     loadavg, machine, ratio, ros_env, run_json, verdict)
 
 SECTIONS = ("laws", "offline", "controller", "lockstep", "composed", "realtime", "robot",
-            "recorder", "analyzer")
+            "bags", "recorder", "analyzer")
 #: The core hot-path files this benchmark work may edit (``--before`` takes them from REV).
 #: (exo_reference/gait.py left the list when the gait-file work changed its interface: a
 #: ``--before`` older than that would mix two versions.)
@@ -673,8 +673,7 @@ class Bench:
         ok = [r for r in results if r["lost"] == 0 and (r["target_rate"] == 0
                                                         or r["rate"] >= 0.95 * r["target_rate"])]
         sustained = max((r["rate"] for r in ok), default=0.0)
-        rb = max(raw["rosbags Writer (MCAP, uncompressed)"],
-                 raw2["rosbags Writer (MCAP, uncompressed)"])
+        rb = max(raw["rosbags Writer (zstd)"], raw2["rosbags Writer (zstd)"])
         ours = max(raw["BagWriter (zstd, as exo_record)"], raw2["BagWriter (zstd, as exo_record)"])
         s.text("`exo_record` (its own process, EventsExecutor, raw CDR callbacks) records one "
                "topic that `bench/publisher.py` (another process, `LOOP_QOS`) fills with the "
@@ -688,7 +687,7 @@ class Bench:
                "and after the recorder):")
         s.text()
         s.table(["writer", "msgs/s", "exo_record sustained / this"],
-                [["rosbags `Writer` (MCAP)", fmt(rb, 0), fmt(ratio(sustained, rb), 3)],
+                [["rosbags `Writer` (MCAP, zstd chunks)", fmt(rb, 0), fmt(ratio(sustained, rb), 3)],
                  ["our `BagWriter` alone (zstd, what exo_record calls)", fmt(ours, 0),
                   fmt(ratio(sustained, ours), 3)]])
         limited = all(r["lost"] == 0 for r in results)
@@ -697,6 +696,34 @@ class Bench:
                  f"{fmt(ratio(sustained, rb), 3)}× rosbags' raw write"
                  + (" (nothing lost at any rate: the publishers were the limit)" if limited
                     else "") + "; the lockstep loop records ≈ 5 000 msgs/s per RTF unit", None)
+        self.close(s)
+
+    def bags(self) -> None:
+        s = self.section("bags", "Bag writer and reader (bag_io on rosbags) vs plain rosbags")
+        count = 20000 if self.quick else 50000
+        repeats = 2 if self.quick else 3
+        w = bags.raw_writes(count, repeats=repeats)
+        r = bags.raw_reads(count, repeats=repeats)
+        s.text(f"{count} serialized internals messages (22-entry JointState), no middleware, "
+               f"best of {repeats}. Writers: rosbags' plain `Writer` and our `BagWriter` (built "
+               "on it: a chunk flushed to the OS as soon as it is finished, a lock, argument "
+               "checks), each with the same chunk compression.")
+        s.text()
+        rows = []
+        for comp in ("zstd", "none"):
+            plain = w[f"rosbags Writer ({comp})"]
+            ours = w["BagWriter (zstd, as exo_record)" if comp == "zstd" else "BagWriter (none)"]
+            rows.append([comp, fmt(plain, 0), fmt(ours, 0), fmt(ratio(ours, plain), 3)])
+        s.table(["chunk compression", "rosbags Writer msgs/s", "BagWriter msgs/s",
+                 "BagWriter / rosbags"], rows)
+        s.text("Reading the zstd bag back (every message's bytes, no decoding):")
+        s.text()
+        base = r["rosbags Reader"]["s"]
+        s.table(["reader", "s", "msgs/s", "time / rosbags Reader"],
+                [[name, f"{v['s']:.3f}", fmt(v["msgs_per_s"], 0), fmt(ratio(v["s"], base), 2)]
+                 for name, v in r.items()])
+        zstd_ratio = ratio(w["BagWriter (zstd, as exo_record)"], w["rosbags Writer (zstd)"])
+        s.target("BagWriter msgs/s vs rosbags Writer, both zstd", f"{fmt(zstd_ratio, 3)}×", None)
         self.close(s)
 
     def analyzer(self) -> None:
@@ -773,7 +800,7 @@ def write_markdown(path: Path, bench: Bench, elapsed: float) -> None:
     for s in bench.sections:
         blocks[s.key] = (s.markdown() + f"\n<!-- targets: {json.dumps(s.targets)} -->\n")
     order = ["laws", "offline", "parity", "controller", "lockstep", "composed", "realtime",
-             "robot", "recorder", "analyzer"]
+             "robot", "bags", "recorder", "analyzer"]
     targets = []
     for key in order:
         if key in blocks:
@@ -827,7 +854,7 @@ def main(argv: list[str] | None = None) -> int:
             steps = [("laws", None), ("offline", None), ("controller", bench.controller),
                      ("lockstep", bench.lockstep), ("composed", bench.composed),
                      ("realtime", bench.realtime), ("robot", bench.robot),
-                     ("recorder", bench.recorder), ("analyzer", bench.analyzer)]
+                     ("bags", bench.bags), ("recorder", bench.recorder), ("analyzer", bench.analyzer)]
             if "laws" in want or "offline" in want:
                 print("bench: core (laws/offline)", flush=True)
                 bench.core(want)
