@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from operator import itemgetter
 from pathlib import Path
 from enum import Enum
-from typing import Any, Iterable, Iterator, Mapping, Sequence, TypeVar, Union
+from typing import Any, Iterable, Iterator, Mapping, NamedTuple, Sequence, TypeVar, Union
 
 import yaml
 import zstandard
@@ -353,9 +353,9 @@ class BagWriter:
 
 # --------------------------------------------------------------------------- reading
 
-@dataclass(frozen=True)
-class BagMessage:
-    """One recorded message: topic, type, log time (ns) and the raw CDR bytes."""
+class BagMessage(NamedTuple):
+    """One recorded message: topic, type, log time (ns) and the raw CDR bytes (immutable; a
+    named tuple because a bag holds millions and these are built fastest)."""
 
     topic: str
     msgtype: str
