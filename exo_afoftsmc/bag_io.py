@@ -614,9 +614,10 @@ def _embedded_metadata(mcap: Path) -> dict[str, Any] | None:
     return None
 
 
-def _rewrite(contents: _Contents) -> Path:
-    """Copies every readable message into a new complete bag beside the damaged file; moves
-    its MCAP file and metadata.yaml into the bag directory. Returns the new MCAP path."""
+def _rewrite(contents: _Contents) -> tuple[Path, Path]:
+    """Copies every readable message into a new complete bag beside the damaged file, keeps the
+    damaged file as ``<file>.damaged``, moves the new MCAP file and metadata.yaml into the bag
+    directory. Returns (new MCAP path, damaged copy)."""
     work = contents.root / _REPAIR_DIR
     shutil.rmtree(work, ignore_errors=True)
     target = work / contents.root.name
@@ -638,12 +639,13 @@ def _rewrite(contents: _Contents) -> Path:
         shutil.rmtree(work, ignore_errors=True)
         raise
     final = contents.root / f"{contents.root.name}.mcap"
+    damaged = _keep_damaged(contents.mcap)
     os.replace(target / f"{target.name}.mcap", final)
     if contents.mcap != final:
         contents.mcap.unlink()
     os.replace(target / METADATA_FILE, contents.root / METADATA_FILE)
     shutil.rmtree(work)
-    return final
+    return final, damaged
 
 
 def _keep_damaged(original: Path) -> Path:
@@ -678,8 +680,8 @@ def repair_bag(path: str | Path) -> dict[str, Any]:
             text = yaml.safe_dump({"rosbag2_bagfile_information": metadata}, sort_keys=False)
             (contents.root / METADATA_FILE).write_text(text, encoding="utf-8")
     if rewrite:
-        damaged = _keep_damaged(contents.mcap)
-        report.update(file=str(_rewrite(contents)), damaged_copy=str(damaged))
+        final, damaged = _rewrite(contents)
+        report.update(file=str(final), damaged_copy=str(damaged))
         contents = _contents(contents.root)
     report.update(message_count=contents.message_count, start_ns=contents.start_ns,
                   duration_ns=contents.end_ns - contents.start_ns,

@@ -549,3 +549,23 @@ def test_lz4_bag_of_the_earlier_writer_reads_whole_cut_short_and_repaired(tmp_pa
     with RosbagsReader(old) as reader:
         assert [bytes(d) for _, _, d in reader.messages()] == kept
         assert reader.connections[0].digest == JAZZY_HASHES[JS]
+
+
+def test_failed_repair_leaves_the_damaged_bag_as_it_was(tmp_path):
+    path = tmp_path / "foreign"
+    path.mkdir()
+    with open(path / "foreign_0.mcap", "wb") as handle:
+        writer = McapWriter(handle, chunk_size=256)
+        writer.start(profile="ros2")
+        schema = writer.register_schema("my_pkg/msg/Gait", "ros2msg", b"float64 phase\n")
+        channel = writer.register_channel("/gait", "cdr", schema, {"offered_qos_profiles": ""})
+        for i in range(100):
+            writer.add_message(channel, log_time=i, publish_time=i, data=b"\0\1\0\0" + bytes(8))
+        writer.finish()
+    data = (path / "foreign_0.mcap").read_bytes()[:-100]
+    (path / "foreign_0.mcap").write_bytes(data)
+    assert len(list(bag_io.read_raw(path))) > 10
+    with pytest.raises(BagError, match="cannot repair.*my_pkg/msg/Gait"):
+        bag_io.repair_bag(path)
+    assert sorted(p.name for p in path.iterdir()) == ["foreign_0.mcap"]
+    assert (path / "foreign_0.mcap").read_bytes() == data
