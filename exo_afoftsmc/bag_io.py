@@ -24,9 +24,9 @@ import shutil
 import struct
 import threading
 from dataclasses import dataclass, field
+from enum import Enum
 from operator import itemgetter
 from pathlib import Path
-from enum import Enum
 from typing import Any, Iterable, Iterator, Mapping, NamedTuple, Sequence, TypeVar, Union
 
 import yaml
@@ -285,8 +285,9 @@ class BagWriter:
     @property
     def counts(self) -> dict[str, int]:
         """Messages written so far, per topic."""
-        counts = self._writer.counts
-        return {topic: counts[conn.id] for topic, conn in self._connections.items()}
+        with self._lock:
+            counts = self._writer.counts
+            return {topic: counts[conn.id] for topic, conn in self._connections.items()}
 
     def add_topic(self, topic: str, msgtype: str, qos: QosSpec = "reliable", *,
                   type_hash: str | None = None) -> int:
