@@ -392,6 +392,7 @@ class _Contents:
     good_end: int = 0
     size: int = 0
     scanned: list[tuple[int, str, bytes]] = field(default_factory=list)
+    reader: Reader | None = None
 
     @property
     def message_count(self) -> int:
@@ -430,7 +431,9 @@ def _hash_of(msgtype: str, recorded: str) -> str:
     return recorded or (typestore().hash_rihs01(msgtype) if known_type(msgtype) else "")
 
 
-def _contents(path: str | Path) -> _Contents:
+def _contents(path: str | Path, keep_open: bool = False) -> _Contents:
+    """What the bag at ``path`` holds; ``keep_open``: a complete bag's rosbags reader stays
+    open in ``reader`` for :func:`_messages` (opening one parses YAML: it is not cheap)."""
     root, mcap, has_metadata = _locate(path)
     reader = _open_reader(mcap, root, has_metadata)
     if reader is None:
@@ -445,7 +448,12 @@ def _contents(path: str | Path) -> _Contents:
             topic.schema = topic.schema or conn.msgdef.data
         if reader.message_count:
             contents.start_ns, contents.end_ns = reader.start_time, reader.end_time - 1
-    finally:
+    except BaseException:
+        reader.close()
+        raise
+    if keep_open:
+        contents.reader = reader
+    else:
         reader.close()
     return contents
 
@@ -524,9 +532,8 @@ def _messages(contents: _Contents, wanted: set[str] | None) -> Iterator[BagMessa
             if wanted is None or topic in wanted:
                 yield BagMessage(topic, types[topic], t_ns, data)
         return
-    reader = _open_reader(contents.mcap, contents.root, contents.has_metadata)
-    if reader is None:
-        raise BagError(contents.mcap, "became unreadable while being read")
+    reader, contents.reader = contents.reader, None
+    assert reader is not None, "_contents(keep_open=True) gives a complete bag's reader"
     try:
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
         if conns:
@@ -541,10 +548,16 @@ def read_raw(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[
 
     ``path`` is the bag directory (or its .mcap file). Equal stamps keep their write order. A
     bag cut short by a crash is read up to its last complete chunk. Raises :class:`BagError` at
-    once for a missing or foreign path and for a topic that is not in the bag.
+    once for a missing or foreign path and for a topic that is not in the bag. The bag file is
+    open until the iterator is exhausted, closed or dropped.
     """
-    contents = _contents(path)
-    return _messages(contents, _wanted(contents, topics))
+    contents = _contents(path, keep_open=True)
+    try:
+        wanted = _wanted(contents, topics)
+    except BagError:
+        _close(contents)
+        raise
+    return _messages(contents, wanted)
 
 
 def read_messages(path: str | Path,
@@ -553,12 +566,22 @@ def read_messages(path: str | Path,
 
     Raises :class:`BagError` at once when a selected topic has a type unknown to the typestore.
     """
-    contents = _contents(path)
-    wanted = _wanted(contents, topics)
-    for name, topic in contents.topics.items():
-        if wanted is None or name in wanted:
-            _require_known_type(topic.msgtype, name)
+    contents = _contents(path, keep_open=True)
+    try:
+        wanted = _wanted(contents, topics)
+        for name, topic in contents.topics.items():
+            if wanted is None or name in wanted:
+                _require_known_type(topic.msgtype, name)
+    except BagError:
+        _close(contents)
+        raise
     return _decoded(_messages(contents, wanted))
+
+
+def _close(contents: _Contents) -> None:
+    if contents.reader is not None:
+        contents.reader.close()
+        contents.reader = None
 
 
 def _decoded(messages: Iterator[BagMessage]) -> Iterator[tuple[BagMessage, object]]:
@@ -667,22 +690,29 @@ def repair_bag(path: str | Path) -> dict[str, Any]:
     beside it as ``<file>.damaged``. A complete bag is left as it is (a missing metadata.yaml is
     written from the copy the MCAP file holds). Returns what was recovered.
     """
-    contents = _contents(path)
-    report: dict[str, Any] = {"path": str(contents.root), "file": str(contents.mcap),
-                              "was_complete": contents.complete, "damaged_copy": None,
-                              "bytes_dropped": 0 if contents.complete
-                              else contents.size - contents.good_end,
-                              "chunks_recovered": contents.chunk_count}
-    rewrite = not contents.complete
-    if contents.complete and not contents.has_metadata:
-        metadata = _embedded_metadata(contents.mcap)
-        rewrite = metadata is None
-        if metadata is not None:
-            text = yaml.safe_dump({"rosbag2_bagfile_information": metadata}, sort_keys=False)
-            (contents.root / METADATA_FILE).write_text(text, encoding="utf-8")
+    contents = _contents(path, keep_open=True)
+    try:
+        if contents.complete:
+            contents.compression, contents.chunk_count = _summary_chunks(contents.mcap)
+        report: dict[str, Any] = {"path": str(contents.root), "file": str(contents.mcap),
+                                  "was_complete": contents.complete, "damaged_copy": None,
+                                  "bytes_dropped": 0 if contents.complete
+                                  else contents.size - contents.good_end,
+                                  "chunks_recovered": contents.chunk_count}
+        rewrite = not contents.complete
+        if contents.complete and not contents.has_metadata:
+            metadata = _embedded_metadata(contents.mcap)
+            rewrite = metadata is None
+            if metadata is not None:
+                text = yaml.safe_dump({"rosbag2_bagfile_information": metadata},
+                                      sort_keys=False)
+                (contents.root / METADATA_FILE).write_text(text, encoding="utf-8")
+        if rewrite:
+            final, damaged = _rewrite(contents)
+            report.update(file=str(final), damaged_copy=str(damaged))
+    finally:
+        _close(contents)
     if rewrite:
-        final, damaged = _rewrite(contents)
-        report.update(file=str(final), damaged_copy=str(damaged))
         contents = _contents(contents.root)
     report.update(message_count=contents.message_count, start_ns=contents.start_ns,
                   duration_ns=contents.end_ns - contents.start_ns,

@@ -484,8 +484,10 @@ def test_bad_writer_options_are_refused_before_creating_anything(tmp_path):
         bag_io.BagWriter(tmp_path / "b", chunk_size=(1 << 20) + 1)
     with pytest.raises(BagError, match="preset"):
         bag_io.qos_profile("fastest")
-    with pytest.raises(BagError, match="qos.durability"):
-        bag_io.BagWriter(tmp_path / "q").add_topic("/x", F64, {"durability": "forever"})
+    with bag_io.BagWriter(tmp_path / "q") as writer:
+        with pytest.raises(BagError, match="qos.durability"):
+            writer.add_topic("/x", F64, {"durability": "forever"})
+        assert writer.counts == {}
     assert not any((tmp_path / name).exists() for name in "clsb")
 
 
