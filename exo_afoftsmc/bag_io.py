@@ -476,7 +476,7 @@ def _scan(contents: _Contents) -> _Contents:
                 for item in inner:
                     if isinstance(item, Schema):
                         schemas[item.id] = item
-                    elif isinstance(item, Channel):
+                    elif isinstance(item, Channel) and item.id not in channels:
                         channels[item.id] = _channel_topic(item, schemas.get(item.schema_id))
                     elif isinstance(item, Message) and item.channel_id in channels:
                         topic = channels[item.channel_id]
@@ -519,9 +519,10 @@ def _wanted(contents: _Contents, topics: Iterable[str] | None) -> set[str] | Non
     if topics is None:
         return None
     wanted = {topics} if isinstance(topics, str) else set(topics)
-    for topic in sorted(wanted - set(contents.topics)):
-        raise BagError(topic, f"topic not in bag {contents.root} "
-                              f"(topics: {sorted(contents.topics)})")
+    missing = sorted(wanted - set(contents.topics))
+    if missing:
+        raise BagError(missing[0], f"topic not in bag {contents.root} "
+                                   f"(topics: {sorted(contents.topics)})")
     return wanted
 
 
