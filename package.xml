@@ -26,9 +26,9 @@
   <!--
     The bag libraries are pip packages; rosdistro's rosdep/python.yaml has pip keys for them:
     python3-rosbags-pip (rosbags) and mcap-ros2-support, which installs `mcap` (what bag_io.py
-    imports) as its dependency. bag_io.py also imports `lz4` and `zstandard`: rosdep has no key
-    for either Python module (its `lz4` key is the C library), and both come with mcap (and lz4
-    with rosbags). setup.py's install_requires lists all of them for pip installs.
+    imports) as its dependency. bag_io.py also imports `zstandard`: rosdep has no key for that
+    Python module, and it comes with mcap. setup.py's install_requires lists all of them for pip
+    installs.
   -->
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>mcap-ros2-support</exec_depend>

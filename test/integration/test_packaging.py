@@ -55,7 +55,7 @@ EXEC_DEPENDS = {
 TEST_DEPENDS = {'python3-pytest', 'python3-pytest-timeout', 'python3-hypothesis',
                 'python3-colcon-common-extensions'}
 INSTALL_REQUIRES = {
-    'numpy', 'pyyaml', 'mcap', 'rosbags', 'lz4', 'zstandard', 'matplotlib',
+    'numpy', 'pyyaml', 'mcap', 'rosbags', 'zstandard', 'matplotlib',
     'ros-jazzy-rclpy', 'ros-jazzy-common-interfaces',
 }
 TEST_EXTRA = {'pytest', 'hypothesis', 'pytest-timeout', 'pytest-rerunfailures',
@@ -67,7 +67,6 @@ TEST_EXTRA = {'pytest', 'hypothesis', 'pytest-timeout', 'pytest-rerunfailures',
 IMPORT_KEYS = {
     'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'matplotlib': 'python3-matplotlib',
     'rosbags': 'python3-rosbags-pip', 'mcap': 'mcap-ros2-support',
-    'lz4': None,            # with mcap (mcap-ros2-support) and rosbags
     'zstandard': None,      # with mcap (mcap-ros2-support)
     'rclpy': 'rclpy', 'builtin_interfaces': 'builtin_interfaces',
     'rcl_interfaces': 'rcl_interfaces', 'rosgraph_msgs': 'rosgraph_msgs', 'std_msgs': 'std_msgs',

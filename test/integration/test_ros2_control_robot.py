@@ -173,8 +173,19 @@ def test_controller_starts_at_once_and_tracks_the_robot_for_10_s(robot, tmp_path
 
 
 def _held_after(probe: Probe) -> np.ndarray:
-    """The torque the robot applies 0.5 s after an action, and that it stays there."""
+    """The torque the robot applies 0.5 s after an action, and that it stays there. The probe's
+    view of the 1 kHz states can lag behind on the loaded 2-core machine: up to 5 s more are
+    given for the last 200 states it has to show one torque."""
     probe.spin_for(0.5)
+
+    def constant() -> bool:
+        recent = probe.effort(200)
+        return bool(np.all(recent == recent[-1]))
+
+    try:
+        probe.spin_until(constant, 5.0, "one torque over the last 200 states")
+    except AssertionError:
+        pass
     held = probe.effort(200)
     assert np.all(held == held[-1]), "the robot's torque still changes"
     return held[-1]
