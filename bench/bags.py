@@ -32,7 +32,7 @@ def recorder_at(rate: float, count: int, domain: int, env_for, out: Path,
     env = env_for(domain)
     bag = out / f"rec_{int(rate)}_{publishers}"
     log = out / f"recorder_{int(rate)}_{publishers}.log"
-    rec = start([PYTHON, "-m", "exo_afoftsmc.record", "--output", str(bag),
+    rec = start([PYTHON, "-m", "exo_afoftsmc.bags.record", "--output", str(bag),
                  "--topics", f"{TOPIC}:{MSGTYPE}"], env, log=log)
     try:
         _wait_for(log, "recording to", rec, 60.0)
@@ -73,7 +73,7 @@ WRITERS = ("rosbags Writer (zstd)", "BagWriter (zstd, as exo_record)",
 def _rosbags_write(path: Path, data: list[bytes], compression: str) -> None:
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
-    from exo_afoftsmc.bag_io import typestore
+    from exo_afoftsmc.bags.bag_io import typestore
     writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
     if compression == "zstd":
         writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
@@ -85,7 +85,7 @@ def _rosbags_write(path: Path, data: list[bytes], compression: str) -> None:
 
 
 def _bagwriter_write(path: Path, data: list[bytes], compression: str) -> None:
-    from exo_afoftsmc.bag_io import BagWriter
+    from exo_afoftsmc.bags.bag_io import BagWriter
     with BagWriter(path, compression=compression) as bw:
         bw.add_topic(TOPIC, MSGTYPE)
         write = bw.write
@@ -97,7 +97,7 @@ def raw_writes(count: int, repeats: int = 3) -> dict:
     """msgs/s writing ``count`` serialized internals messages, no middleware: rosbags' plain
     Writer and our BagWriter (on it: flush per chunk, lock, checks), each with zstd chunks and
     with none. Best of ``repeats``; the writers alternate within each repeat."""
-    from exo_afoftsmc.bag_io import typestore
+    from exo_afoftsmc.bags.bag_io import typestore
     typestore()
     data = _payloads(count)
     fns = (_rosbags_write, _bagwriter_write) * 2
@@ -118,7 +118,7 @@ def raw_reads(count: int, repeats: int = 3) -> dict:
     byte (mcap's stream reader). Best of ``repeats``."""
     from rosbags.rosbag2 import Reader
 
-    from exo_afoftsmc import bag_io
+    from exo_afoftsmc.bags import bag_io
     out: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / "bag"
@@ -150,7 +150,7 @@ def analyzer(bag: Path, repeats: int = 3) -> dict:
     """Seconds and msgs/s: load_run vs raw reads of the same bag (best of ``repeats``)."""
     from rosbags.rosbag2 import Reader
 
-    from exo_afoftsmc import bag_io
+    from exo_afoftsmc.bags import bag_io
     info = bag_io.bag_info(bag)
     total = int(info.get("message_count")
                 or sum(t.get("count", 0) for t in dict(info.get("topics") or {}).values()))
@@ -171,7 +171,7 @@ def analyzer(bag: Path, repeats: int = 3) -> dict:
         return n
 
     def load():
-        from exo_afoftsmc.analysis import load_run
+        from exo_afoftsmc.analysis.runs import load_run
         return load_run(bag)
 
     for name, fn in (("raw read, bag_io.read_raw", ours_raw),

@@ -41,8 +41,8 @@ def worker(law: str, states: int) -> dict:
     rclpy.init(args=["bench", "--ros-args", "--params-file", str(cfg / f"{law}.yaml"),
                      "--params-file", str(cfg / "reference.yaml"), "-p", "use_sim_time:=false",
                      "--log-level", "warn"])
-    from exo_afoftsmc import ros_io
-    from exo_afoftsmc.controller_node import ControllerNode
+    from exo_afoftsmc.ros import ros_io
+    from exo_afoftsmc.controller.node import ControllerNode
     from exo_reference.node import ReferenceNode
 
     ctl, ref = ControllerNode(), ReferenceNode()
@@ -82,7 +82,7 @@ import rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
-from exo_afoftsmc import ros_io
+from exo_afoftsmc.ros import ros_io
 rclpy.init()
 n = Node("bench_sink")
 for topic, kind in ((ros_io.COMMAND_TOPIC, JointState), (ros_io.GROUP_COMMAND_TOPIC, Float64MultiArray),

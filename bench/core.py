@@ -47,9 +47,9 @@ def load_tree(tree: Path) -> SimpleNamespace:
     sys.path.insert(0, str(tree))
     try:
         ns = SimpleNamespace(
-            scenario=importlib.import_module("exo_afoftsmc.scenario"),
-            closed_loop=importlib.import_module("exo_afoftsmc.closed_loop"),
-            fractional=importlib.import_module("exo_afoftsmc.fractional"),
+            scenario=importlib.import_module("exo_afoftsmc.studies.scenario"),
+            closed_loop=importlib.import_module("exo_afoftsmc.studies.closed_loop"),
+            fractional=importlib.import_module("exo_afoftsmc.control.fractional"),
             trajectory=importlib.import_module("exo_reference.trajectory"),
         )
     finally:

@@ -42,10 +42,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from exo_afoftsmc import closed_loop  # noqa: E402
-from exo_afoftsmc.errors import SimulationError  # noqa: E402
-from exo_afoftsmc.scenario import load_scenario  # noqa: E402
-from exo_afoftsmc.sensor import Sensor, SensorConfig  # noqa: E402
+from exo_afoftsmc.studies import closed_loop  # noqa: E402
+from exo_afoftsmc.base.errors import SimulationError  # noqa: E402
+from exo_afoftsmc.studies.scenario import load_scenario  # noqa: E402
+from exo_afoftsmc.control.sensor import Sensor, SensorConfig  # noqa: E402
 
 LAWS = ("afoftsmc", "csmc", "ftsmc")
 LIMITS = {"none": [math.inf, math.inf], "120/80": [120.0, 80.0]}

@@ -30,7 +30,7 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.task import Future  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from exo_afoftsmc import ros_io  # noqa: E402
+from exo_afoftsmc.ros import ros_io  # noqa: E402
 
 STATE = "/bench/pingpong/state"
 COMMAND = "/bench/pingpong/command"

@@ -20,7 +20,7 @@ import rclpy  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from exo_afoftsmc import ros_io  # noqa: E402
+from exo_afoftsmc.ros import ros_io  # noqa: E402
 
 TOPIC = "/bench/recorder/internals"
 GROUPS = ("q_d", "dq_d", "e1", "e2", "s", "frac", "u_eq", "u_sw", "u", "P", "u_out")

@@ -33,7 +33,7 @@ _RMSE = re.compile(r"(\w+): \d+ steps, hip_flexion_r RMSE ([0-9.e-]+) .*knee_fle
 def applied_delays(bag: Path) -> np.ndarray:
     """Per state with a known command: the periods between the state a command answered and
     the period it first acted in (1 = the one-sample delay, the least there is)."""
-    from exo_afoftsmc.bag_io import read_messages
+    from exo_afoftsmc.bags.bag_io import read_messages
 
     answers: dict[tuple, int] = {}
     states: list[tuple[int, tuple]] = []
@@ -48,7 +48,7 @@ def applied_delays(bag: Path) -> np.ndarray:
 
 
 def run_one(law: str, mode: str, duration: float, case: str, out: Path, domain: int) -> dict:
-    cmd = [PYTHON, "-m", "exo_afoftsmc.experiment", "--controller", law, "--case", case,
+    cmd = [PYTHON, "-m", "exo_afoftsmc.studies.experiment", "--controller", law, "--case", case,
            "--time-mode", "realtime", "--duration", str(duration), "--output", str(out),
            "--domain-id", str(domain), "--no-figures",
            "-p", f"controller:delay_compensation={mode}"]

@@ -1,6 +1,6 @@
 """The closed loop over ROS topics: lockstep (separate processes and composed), real time.
 
-Each run is a real ``exo_experiment`` (or ``exo_afoftsmc.composed``) child process; its figures
+Each run is a real ``exo_experiment`` (or ``exo_afoftsmc.studies.composed``) child process; its figures
 come from the nodes' own logs: the plant logs "starting at" when the loop starts and
 "finished" when the last step is done (the time between is the loop's wall time; start-up is
 left out), and a ``stats: {...}`` line with deadline misses and state→command latency. While
@@ -22,9 +22,9 @@ from common import BENCH, PYTHON, Child, run_json, start
 
 _TICK = os.sysconf("SC_CLK_TCK")
 _STAMP = re.compile(r"^\[\w+\] \[(\d+\.\d+)\] \[([\w/]+)\]: (.*)$")
-ROLE_OF_MODULE = {"exo_afoftsmc.record": "recorder", "exo_reference.node": "reference",
-                  "exo_afoftsmc.controller_node": "controller", "exo_plant_sim.node": "plant",
-                  "exo_afoftsmc.composed": "composed (3 nodes)"}
+ROLE_OF_MODULE = {"exo_afoftsmc.bags.record": "recorder", "exo_reference.node": "reference",
+                  "exo_afoftsmc.controller.node": "controller", "exo_plant_sim.node": "plant",
+                  "exo_afoftsmc.studies.composed": "composed (3 nodes)"}
 
 
 # ------------------------------------------------------------------ the floor
@@ -146,7 +146,7 @@ def experiment(controller: str, case: str, duration: float, domain: int, env_for
                record: bool = True, time_mode: str = "lockstep",
                params: tuple[str, ...] = ()) -> dict:
     """One ``exo_experiment`` run (recorder, reference, controller, plant as processes)."""
-    args = [PYTHON, "-m", "exo_afoftsmc.experiment", "--controller", controller, "--case", case,
+    args = [PYTHON, "-m", "exo_afoftsmc.studies.experiment", "--controller", controller, "--case", case,
             "--duration", str(duration), "--output", str(out), "--domain-id", str(domain),
             "--no-report", "--time-mode", time_mode]
     if not record:
@@ -190,18 +190,18 @@ def recorded_counts(log: Path) -> dict[str, int]:
 
 def composed(controller: str, case: str, duration: float, domain: int, env_for, out: Path,
              record: bool = True, time_mode: str = "lockstep") -> dict:
-    """The three nodes in one process (exo_afoftsmc.composed), optionally a recorder beside."""
+    """The three nodes in one process (exo_afoftsmc.studies.composed), optionally a recorder beside."""
     out.mkdir(parents=True, exist_ok=True)
     env = env_for(domain)
     rec = None
     try:
         if record:
-            rec = start([PYTHON, "-m", "exo_afoftsmc.record", "--output", str(out / "bag"),
+            rec = start([PYTHON, "-m", "exo_afoftsmc.bags.record", "--output", str(out / "bag"),
                          "--ros-args", "-p",
                          f"use_sim_time:={'true' if time_mode == 'lockstep' else 'false'}"],
                         env, log=out / "recorder.log")
             _wait_for(out / "recorder.log", "recording to", rec, 60.0)
-        args = [PYTHON, "-m", "exo_afoftsmc.composed", "--controller", controller, "--case", case,
+        args = [PYTHON, "-m", "exo_afoftsmc.studies.composed", "--controller", controller, "--case", case,
                 "--duration", str(duration), "--time-mode", time_mode,
                 "--recorders", "1" if record else "0"]
         child = start(args, env, log=out / "composed.log")
@@ -256,7 +256,7 @@ def robot(controller: str, duration: float, domain: int, env_for, out: Path, tri
     rt = ["-p", f"thread_priority:={thread_priority}", "-p", f"lock_memory:={'true' if thread_priority else 'false'}"]
     ref = start([PYTHON, "-m", "exo_reference.node", "--ros-args", "--params-file", str(cfg / "reference.yaml"),
                  "-p", "use_sim_time:=false", "-p", "window:=2.0"], env, log=out / "reference.log")
-    ctl = start([PYTHON, "-m", "exo_afoftsmc.controller_node", "--ros-args", "--params-file",
+    ctl = start([PYTHON, "-m", "exo_afoftsmc.controller.node", "--ros-args", "--params-file",
                  str(cfg / f"{controller}_hardware.yaml"), "-p", f"trigger:={trigger}", *rt],
                 env, log=out / "controller.log")
     _wait_for(out / "controller.log", "reference received", ctl, 60.0)

@@ -46,9 +46,9 @@ SECTIONS = ("laws", "offline", "controller", "lockstep", "composed", "realtime",
 #: The core hot-path files this benchmark work may edit (``--before`` takes them from REV).
 #: (exo_reference/gait.py left the list when the gait-file work changed its interface: a
 #: ``--before`` older than that would mix two versions.)
-HOT_PATH = ("exo_afoftsmc/sliding_mode.py", "exo_afoftsmc/fractional.py",
-            "exo_plant_sim/dynamics.py", "exo_reference/trajectory.py",
-            "exo_afoftsmc/controller_node.py", "exo_afoftsmc/ros_io.py", "exo_afoftsmc/safety.py")
+HOT_PATH = ("exo_afoftsmc/control/sliding_mode.py", "exo_afoftsmc/control/fractional.py",
+            "exo_afoftsmc/base/dynamics.py", "exo_reference/trajectory.py",
+            "exo_afoftsmc/controller/node.py", "exo_afoftsmc/ros/ros_io.py", "exo_afoftsmc/control/safety.py")
 PACKAGES = ("exo_afoftsmc", "exo_plant_sim", "exo_reference", "config")
 #: Middleware deliveries (one publish reaching one subscriber) per lockstep step, 4 processes.
 #: /joint_states to controller and recorder, the effort command to plant and recorder, the
@@ -442,7 +442,7 @@ class Bench:
             runs.append(res)
         floors.append(rosloop.pingpong(self.domain, self.env_for, count, in_process=True))
         floor = _median_floor(floors)
-        s.text("`python -m exo_afoftsmc.composed` (new: the three node classes in one "
+        s.text("`python -m exo_afoftsmc.studies.composed` (new: the three node classes in one "
                "EventsExecutor, the same YAML files as the separate processes; a recorder, when "
                f"there is one, is a separate `exo_record` process), AFOFTSMC, {duration:g} s "
                "nominal. Floor: the same ping-pong with both nodes in one process and one "

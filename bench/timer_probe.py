@@ -7,7 +7,7 @@ periods counts ``behind − 1`` missed periods. Also the tick's lateness against
     python bench/timer_probe.py --duration S [--thread-priority P]   # prints one JSON line
 
 ``--thread-priority`` runs the timer's thread at SCHED_FIFO P with memory locked, as the
-nodes' ``thread_priority`` / ``lock_memory`` options do (exo_afoftsmc/realtime.py).
+nodes' ``thread_priority`` / ``lock_memory`` options do (exo_afoftsmc/base/realtime.py).
 """
 from __future__ import annotations
 
@@ -25,8 +25,8 @@ from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.task import Future  # noqa: E402
 
-from exo_afoftsmc import ros_io  # noqa: E402
-from exo_afoftsmc.realtime import RealtimeConfig, apply  # noqa: E402
+from exo_afoftsmc.ros import ros_io  # noqa: E402
+from exo_afoftsmc.base.realtime import RealtimeConfig, apply  # noqa: E402
 
 DT_NS = 1_000_000
 

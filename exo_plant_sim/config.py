@@ -6,15 +6,14 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from exo_afoftsmc.errors import InputError, ParameterError
-from exo_afoftsmc.param_spec import ParamSpec, resolve
-from exo_afoftsmc.realtime import REALTIME_PARAMS
+from exo_afoftsmc.base.dynamics import LegParams
+from exo_afoftsmc.base.errors import InputError, ParameterError
+from exo_afoftsmc.base.leg import JOINT_NAMES, LEG_PARAMS, leg_params
+from exo_afoftsmc.base.param_spec import ParamSpec, resolve
+from exo_afoftsmc.base.realtime import REALTIME_PARAMS
 from exo_plant_sim.disturbance import DISTURBANCE_KINDS, DisturbanceConfig
-from exo_plant_sim.dynamics import LegParams
 from exo_plant_sim.opensim_plant import DEFAULT_MODEL, MUSCLE_MODES, OpenSimPlantConfig
 from exo_plant_sim.plant import Plant, PlantConfig
-
-JOINT_NAMES = ["hip_flexion_r", "knee_flexion_r"]
 
 #: Plant backends (parameter ``model``): the two-link RK4 plant, or the OpenSim leg.
 PLANT_MODELS = ("two_link", "opensim")
@@ -23,13 +22,6 @@ PLANT_MODELS = ("two_link", "opensim")
 #: must keep their defaults (a changed value would otherwise be silently ignored).
 TWO_LINK_ONLY = ("leg.height", "leg.mass", "leg.exo_thigh_mass", "leg.exo_shank_mass",
                  "substeps", "mass_scale", "inertia_scale", "com_scale")
-
-LEG_PARAMS = [
-    ParamSpec("leg.height", 1.814, "subject height for Winter's segment tables [m]", 0.5, 2.5),
-    ParamSpec("leg.mass", 72.6, "subject body mass [kg]", 10.0, 250.0),
-    ParamSpec("leg.exo_thigh_mass", 0.0, "exoskeleton thigh link mass, uniform rod [kg]", 0.0, 50.0),
-    ParamSpec("leg.exo_shank_mass", 0.0, "exoskeleton shank link mass, uniform rod [kg]", 0.0, 50.0),
-]
 
 PLANT_PARAMS = LEG_PARAMS + [
     ParamSpec("joint_names", list(JOINT_NAMES), "joint names (hip, knee), matched by name"),
@@ -110,11 +102,6 @@ PLANT_NODE_PARAMS = PLANT_PARAMS + [
               0.0, 3600.0),
     *REALTIME_PARAMS,
 ]
-
-
-def leg_params(p: Mapping[str, Any]) -> LegParams:
-    return LegParams.anthropometric(p["leg.height"], p["leg.mass"],
-                                    p["leg.exo_thigh_mass"], p["leg.exo_shank_mass"])
 
 
 def plant_config(overrides: Mapping[str, Any] | None = None) -> PlantConfig:

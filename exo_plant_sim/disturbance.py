@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from exo_afoftsmc import validation as v
+from exo_afoftsmc.base import validation as v
 
 DISTURBANCE_KINDS = ("none", "sin_k", "sin_t", "constant")
 

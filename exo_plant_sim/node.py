@@ -25,9 +25,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from exo_afoftsmc import ros_io
-from exo_afoftsmc.errors import ExoError, InputError, ParameterError, SimulationError
-from exo_afoftsmc.realtime import apply as apply_realtime, realtime_config
+from exo_afoftsmc.ros import ros_io
+from exo_afoftsmc.base.errors import ExoError, InputError, ParameterError, SimulationError
+from exo_afoftsmc.base.realtime import apply as apply_realtime, realtime_config
 from exo_plant_sim.config import (PLANT_NODE_PARAMS, PLANT_PARAMS, initial_state, make_plant,
                                   plant_config)
 from exo_plant_sim.plant import Plant

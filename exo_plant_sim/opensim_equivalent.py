@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from exo_plant_sim.disturbance import DisturbanceConfig
-from exo_plant_sim.dynamics import LegDynamics, LegParams
+from exo_afoftsmc.base.dynamics import LegDynamics, LegParams
 from exo_plant_sim.opensim_plant import (COORDINATES, DEFAULT_MODEL, OpenSimPlant,
                                          OpenSimPlantConfig, to_opensim)
 

@@ -45,8 +45,8 @@ from typing import Any
 
 import numpy as np
 
-from exo_afoftsmc import validation as v
-from exo_afoftsmc.errors import InputError, SimulationError
+from exo_afoftsmc.base import validation as v
+from exo_afoftsmc.base.errors import InputError, SimulationError
 from exo_plant_sim.disturbance import Disturbance, DisturbanceConfig
 from exo_plant_sim.plant import Limits, check_limits
 

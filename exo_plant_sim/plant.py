@@ -6,10 +6,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from exo_afoftsmc import validation as v
-from exo_afoftsmc.errors import InputError, SimulationError
+from exo_afoftsmc.base import validation as v
+from exo_afoftsmc.base.errors import InputError, SimulationError
 from exo_plant_sim.disturbance import Disturbance, DisturbanceConfig
-from exo_plant_sim.dynamics import LegDynamics, LegParams
+from exo_afoftsmc.base.dynamics import LegDynamics, LegParams
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from typing import Sequence
 
 import numpy as np
 
-from exo_afoftsmc.errors import ParameterError
+from exo_afoftsmc.base.errors import ParameterError
 
 #: Causes of a refused command, as counted in the node's ``rejected`` stats.
 ALL_NAN = "all NaN"

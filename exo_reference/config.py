@@ -3,8 +3,8 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from exo_afoftsmc.param_spec import ParamSpec, resolve
-from exo_plant_sim.config import JOINT_NAMES
+from exo_afoftsmc.base.param_spec import ParamSpec, resolve
+from exo_afoftsmc.base.leg import JOINT_NAMES
 from exo_reference.gait import (ANGLE_UNITS, LIMIT_LOWER, LIMIT_UPPER, GaitConfig,
                                 GaitReference, side_of)
 from exo_reference.session import Session, SessionConfig

@@ -77,9 +77,10 @@ from typing import Sequence
 
 import numpy as np
 
-from exo_afoftsmc import validation
-from exo_afoftsmc.errors import InputError, ParameterError
-from exo_afoftsmc.safety import SafetyConfig
+from exo_afoftsmc.base import validation
+from exo_afoftsmc.base.errors import InputError, ParameterError
+from exo_afoftsmc.base.leg import SOFT_LOWER, SOFT_UPPER
+from exo_afoftsmc.base.signals import RefSample
 
 DATA_DIR: Path = Path(__file__).resolve().parent / "data"
 BUILTIN_CSV: Path = DATA_DIR / "subject01_walk1_right.csv"
@@ -101,10 +102,10 @@ KNEE_SIGNS: tuple[str | int, ...] = ("auto", 1, -1)
 KNEE_FLEXED_DEG: float = 5.0
 KNEE_FLEXED_SHARE: float = 0.6
 KNEE_SWING_PEAK_DEG: tuple[float, float] = (50.0, 75.0)
-#: Default range of motion a reference must stay in [rad] (hip, knee): the controller's soft
-#: limits (SafetyConfig), which lie inside the plant's joint stops.
-LIMIT_LOWER: tuple[float, float] = SafetyConfig.soft_lower
-LIMIT_UPPER: tuple[float, float] = SafetyConfig.soft_upper
+#: Default range of motion a reference must stay in [rad] (hip, knee): the leg's soft range, the
+#: controller's default safety limits.
+LIMIT_LOWER: tuple[float, float] = SOFT_LOWER
+LIMIT_UPPER: tuple[float, float] = SOFT_UPPER
 MIN_SAMPLES: int = 8
 #: Phases at which a cycle's extremes are taken (range of motion, the knee's most extended angle).
 CYCLE_GRID: np.ndarray = np.linspace(0.0, 1.0, 4001)
@@ -121,32 +122,6 @@ def side_of(joint_names: Sequence[str]) -> str | None:
     """The side all ``joint_names`` name (``..._r`` -> "right", ``..._l`` -> "left"), else None."""
     sides = {_side(name) for name in joint_names}
     return sides.pop() if len(sides) == 1 else None
-
-
-@dataclass(frozen=True, slots=True, eq=False)
-class RefSample:
-    """Reference at step k and k+1: what a discrete control law needs (x_d(k), x_d(k+1)).
-
-    ``q``, ``dq``, ``ddq`` are (2,) arrays [rad, rad/s, rad/s^2] at time ``t``;
-    ``q_next``, ``dq_next`` the position and velocity one control period later.
-    """
-
-    t: float
-    q: np.ndarray
-    dq: np.ndarray
-    ddq: np.ndarray
-    q_next: np.ndarray
-    dq_next: np.ndarray
-
-    @property
-    def x_d(self) -> np.ndarray:
-        """State reference [q, dq] at t, shape (4,)."""
-        return np.concatenate((self.q, self.dq))
-
-    @property
-    def x_d_next(self) -> np.ndarray:
-        """State reference [q_next, dq_next] at t + dt, shape (4,)."""
-        return np.concatenate((self.q_next, self.dq_next))
 
 
 @dataclass(frozen=True)

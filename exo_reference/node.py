@@ -30,8 +30,8 @@ from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from exo_afoftsmc import ros_io
-from exo_afoftsmc.errors import ParameterError
+from exo_afoftsmc.ros import ros_io
+from exo_afoftsmc.base.errors import ParameterError
 from exo_reference.config import REFERENCE_NODE_PARAMS, reference_source
 from exo_reference.session import Session, Transition
 from exo_reference.trajectory import sample_points

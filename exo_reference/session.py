@@ -43,9 +43,10 @@ from typing import Sequence
 
 import numpy as np
 
-from exo_afoftsmc import validation
-from exo_afoftsmc.errors import ParameterError
-from exo_reference.gait import CYCLE_GRID, GaitConfig, GaitReference, RefSample
+from exo_afoftsmc.base import validation
+from exo_afoftsmc.base.errors import ParameterError
+from exo_afoftsmc.base.signals import RefSample
+from exo_reference.gait import CYCLE_GRID, GaitConfig, GaitReference
 
 MODES: tuple[str, ...] = ("standing", "starting", "walking", "stopping")
 #: The live factors, by the GaitConfig field that sets their initial value.

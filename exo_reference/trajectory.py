@@ -14,9 +14,10 @@ import math
 
 import numpy as np
 
-from exo_afoftsmc import validation
-from exo_afoftsmc.errors import InputError, ParameterError
-from exo_reference.gait import GaitReference, RefSample
+from exo_afoftsmc.base import validation
+from exo_afoftsmc.base.errors import InputError, ParameterError
+from exo_afoftsmc.base.signals import RefSample
+from exo_reference.gait import GaitReference
 
 _SOURCE = "TrajectorySampler"
 _SPAN_TOLERANCE = 1e-9

@@ -20,7 +20,7 @@ from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
-from exo_afoftsmc.experiment import with_fastdds_profiles
+from exo_afoftsmc.studies.experiment import with_fastdds_profiles
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DOMAIN_RANGE = (100, 199)
@@ -242,7 +242,7 @@ def call_spinning(node, spin_until, srv_type, name: str, request):
 
 def read_bag(path: str | Path) -> dict[str, list[object]]:
     """Messages of a bag per topic, as ``(BagMessage, message object)`` pairs."""
-    from exo_afoftsmc.bag_io import read_messages
+    from exo_afoftsmc.bags.bag_io import read_messages
 
     by_topic: dict[str, list[object]] = {}
     for message, decoded in read_messages(path):
@@ -253,7 +253,7 @@ def read_bag(path: str | Path) -> dict[str, list[object]]:
 def run_experiment(out: str | Path, controller: str, case: str, domain: int,
                    *extra: str) -> subprocess.CompletedProcess:
     """``exo_experiment`` for one controller and case, recording into ``out`` (no report)."""
-    cmd = [sys.executable, "-m", "exo_afoftsmc.experiment", "--controller", controller,
+    cmd = [sys.executable, "-m", "exo_afoftsmc.studies.experiment", "--controller", controller,
            "--case", case, "--output", str(out), "--domain-id", str(domain), "--no-report", *extra]
     return subprocess.run(cmd, env=ros_env(domain), capture_output=True, text=True, timeout=600)
 

@@ -39,12 +39,12 @@ EXPECTED_SCRIPTS = dict(
     (name.strip(), target.strip()) for name, target in (line.split('=') for line in """
 exo_reference = exo_reference.node:main
 exo_plant_sim = exo_plant_sim.node:main
-exo_controller = exo_afoftsmc.controller_node:main
-exo_record = exo_afoftsmc.record:main
-exo_replay = exo_afoftsmc.replay:main
-exo_analyze = exo_afoftsmc.analyze:main
-exo_experiment = exo_afoftsmc.experiment:main
-exo_offline = exo_afoftsmc.offline:main
+exo_controller = exo_afoftsmc.controller.node:main
+exo_record = exo_afoftsmc.bags.record:main
+exo_replay = exo_afoftsmc.bags.replay:main
+exo_analyze = exo_afoftsmc.analysis.analyze:main
+exo_experiment = exo_afoftsmc.studies.experiment:main
+exo_offline = exo_afoftsmc.studies.offline:main
 """.strip().splitlines()))
 EXEC_DEPENDS = {
     'rclpy', 'sensor_msgs', 'std_msgs', 'trajectory_msgs', 'rosgraph_msgs', 'diagnostic_msgs',
@@ -504,7 +504,7 @@ def test_pip_install_metadata_serves_the_launchers(pip_venv, metadata):
 NOT_A_USERS_ENV = ('AMENT_PREFIX_PATH', 'PYTHONPATH', 'COLCON_PREFIX_PATH', 'LD_LIBRARY_PATH',
                    '_ROS_WHEELS_BOOTSTRAP_COMPLETE')
 PROBE = ('import json, exo_afoftsmc, exo_plant_sim, exo_reference\n'
-         'from exo_afoftsmc.config_files import config_dir\n'
+         'from exo_afoftsmc.base.config_files import config_dir\n'
          'from exo_reference.gait import BUILTIN_CSV\n'
          'print(json.dumps([m.__file__ for m in (exo_afoftsmc, exo_plant_sim, exo_reference)]'
          ' + [str(config_dir()), str(BUILTIN_CSV)]))')

@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from exo_afoftsmc.errors import InputError, ParameterError
-from exo_afoftsmc.scenario import load_scenario
+from exo_afoftsmc.base.errors import InputError, ParameterError
+from exo_afoftsmc.studies.scenario import load_scenario
 from exo_plant_sim.config import make_plant, opensim_config
 from exo_plant_sim.disturbance import DisturbanceConfig
-from exo_plant_sim.dynamics import LegDynamics, LegParams
+from exo_afoftsmc.base.dynamics import LegDynamics, LegParams
 from exo_plant_sim.opensim_equivalent import equivalent, model_errors
 from exo_plant_sim.opensim_plant import (COORDINATE_MAP, DEFAULT_MODEL, OpenSimPlant,
                                          OpenSimPlantConfig, from_opensim, import_opensim,

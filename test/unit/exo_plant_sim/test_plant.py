@@ -4,10 +4,10 @@ import math
 import numpy as np
 import pytest
 
-from exo_afoftsmc.errors import InputError, ParameterError
+from exo_afoftsmc.base.errors import InputError, ParameterError
 from exo_plant_sim.config import plant_config
 from exo_plant_sim.disturbance import Disturbance, DisturbanceConfig
-from exo_plant_sim.dynamics import LegDynamics, LegParams
+from exo_afoftsmc.base.dynamics import LegDynamics, LegParams
 from exo_plant_sim.plant import Plant, PlantConfig
 
 

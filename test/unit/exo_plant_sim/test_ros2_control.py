@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from exo_afoftsmc.errors import ParameterError
+from exo_afoftsmc.base.errors import ParameterError
 from exo_plant_sim.ros2_control import (ALL_NAN, BEFORE_START, NON_FINITE, WRONG_SIZE, AgeStats,
                                         GroupCommand, RobotJoints, periods_due)
 

@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from exo_afoftsmc.errors import InputError, ParameterError
-from exo_reference.gait import GaitConfig, GaitReference, RefSample, load_joint_angles
+from exo_afoftsmc.base.errors import InputError, ParameterError
+from exo_afoftsmc.base.signals import RefSample
+from exo_reference.gait import GaitConfig, GaitReference, load_joint_angles
 
 DATA = Path(__file__).resolve().parents[3] / "exo_reference" / "data"
 CSV_RIGHT = DATA / "subject01_walk1_right.csv"
@@ -620,7 +621,7 @@ def test_a_gait_scaled_beyond_the_range_of_motion_is_refused(gait: GaitReference
 
 
 def test_the_default_range_of_motion_is_the_controllers_soft_limits_inside_the_plant_stops() -> None:
-    from exo_afoftsmc.config_files import config_dir, node_parameters
+    from exo_afoftsmc.base.config_files import config_dir, node_parameters
     config = GaitConfig()
     for name in ("afoftsmc.yaml", "csmc_hardware.yaml"):
         ctl = node_parameters(config_dir() / name, "exo_controller")

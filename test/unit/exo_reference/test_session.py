@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from exo_afoftsmc.errors import ParameterError
+from exo_afoftsmc.base.errors import ParameterError
 from exo_reference.gait import GaitConfig, GaitReference
 from exo_reference.session import Session, SessionConfig, parse_script
 

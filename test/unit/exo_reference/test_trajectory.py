@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from exo_afoftsmc.errors import InputError, ParameterError
+from exo_afoftsmc.base.errors import InputError, ParameterError
 from exo_reference.gait import GaitConfig, GaitReference
 from exo_reference.trajectory import TrajectorySampler, sample_points
 

@@ -1,0 +1,173 @@
+"""Dynamics (eq 3) and discrete models (eq 7-10): structure, energy, gravity, consistency."""
+import math
+
+import numpy as np
+import pytest
+
+from exo_afoftsmc.base.errors import ParameterError
+from exo_afoftsmc.base.dynamics import DiscreteModel, DiscreteModelConfig, LegDynamics, LegParams
+
+# The written-out M, C q̇, G of math.md §1 that the control-law tests use too.
+from leg_oracle import leg_terms
+
+RNG = np.random.default_rng(7)
+
+
+def random_states(n=50):
+    q = RNG.uniform([-0.6, -0.05], [1.5, 2.2], size=(n, 2))
+    dq = RNG.uniform(-6, 6, size=(n, 2))
+    return q, dq
+
+
+def test_anthropometric_defaults_follow_winter():
+    p = LegParams.anthropometric(1.814, 72.6)
+    assert p.m1 == pytest.approx(7.26)
+    assert p.l1 == pytest.approx(0.4444, abs=1e-3)
+    assert p.lc1 == pytest.approx(0.433 * 0.245 * 1.814)
+    assert p.I1 == pytest.approx(7.26 * (0.323 * 0.245 * 1.814) ** 2)
+    assert p.m2 == pytest.approx(0.061 * 72.6)
+    assert p.lc2 == pytest.approx(0.606 * 0.246 * 1.814)
+    assert p.I2 == pytest.approx(0.061 * 72.6 * (0.416 * 0.246 * 1.814) ** 2)
+    default = LegParams()
+    for name in ("m1", "l1", "lc1", "I1", "m2", "l2", "lc2", "I2"):
+        assert getattr(default, name) == pytest.approx(getattr(p, name), rel=5e-3), name
+
+
+def test_exoskeleton_rods_add_mass_and_inertia():
+    human = LegParams.anthropometric()
+    worn = LegParams.anthropometric(exo_thigh_mass=2.0, exo_shank_mass=1.5)
+    assert worn.m1 == pytest.approx(human.m1 + 2.0)
+    assert worn.m2 == pytest.approx(human.m2 + 1.5)
+    rod_com = human.l1 / 2
+    assert worn.lc1 == pytest.approx((human.m1 * human.lc1 + 2.0 * rod_com) / worn.m1)
+    parallel = (human.I1 + human.m1 * (human.lc1 - worn.lc1) ** 2
+                + 2.0 * human.l1 ** 2 / 12 + 2.0 * (rod_com - worn.lc1) ** 2)
+    assert worn.I1 == pytest.approx(parallel)
+
+
+def test_mass_matrix_symmetric_positive_definite():
+    dyn = LegDynamics(LegParams())
+    for q, _ in zip(*random_states()):
+        M = dyn.mass_matrix(q)
+        assert M[0, 1] == M[1, 0]
+        assert np.all(np.linalg.eigvalsh(M) > 0)
+
+
+def test_mdot_minus_2c_is_skew_symmetric():
+    dyn = LegDynamics(LegParams())
+    h = 1e-6
+    for q, dq in zip(*random_states()):
+        mdot = (dyn.mass_matrix(q + h * dq) - dyn.mass_matrix(q - h * dq)) / (2 * h)
+        N = mdot - 2 * dyn.coriolis_matrix(q, dq)
+        np.testing.assert_allclose(N, -N.T, atol=1e-6)
+
+
+def test_coriolis_terms_match_matrix_and_lagrange_equations():
+    dyn = LegDynamics(LegParams())
+    for q, dq in zip(*random_states(10)):
+        np.testing.assert_allclose(dyn.coriolis_terms(q[1], dq[0], dq[1]),
+                                   dyn.coriolis_matrix(q, dq) @ dq, atol=1e-12)
+        # C q̇ = Ṁ q̇ − ∂T/∂q (Lagrange), by finite differences of M
+        h = 1e-6
+        mdot = (dyn.mass_matrix(q + h * dq) - dyn.mass_matrix(q - h * dq)) / (2 * h)
+        dT = np.array([(dyn.kinetic(q + h * e, dq) - dyn.kinetic(q - h * e, dq)) / (2 * h)
+                       for e in np.eye(2)])
+        np.testing.assert_allclose(dyn.coriolis_matrix(q, dq) @ dq, mdot @ dq - dT, atol=1e-5)
+
+
+def test_gravity_is_gradient_of_potential_and_zero_hanging_straight():
+    dyn = LegDynamics(LegParams())
+    np.testing.assert_allclose(dyn.gravity(np.zeros(2)), 0.0, atol=1e-15)
+    h = 1e-6
+    for q, _ in zip(*random_states(10)):
+        grad = [(dyn.potential(q + h * e) - dyn.potential(q - h * e)) / (2 * h) for e in np.eye(2)]
+        np.testing.assert_allclose(dyn.gravity(q), grad, atol=1e-6)
+    # thigh horizontal forward, knee straight: gravity pulls the hip back with the whole leg
+    p = dyn.params
+    expected = p.g * (p.m1 * p.lc1 + p.m2 * (p.l1 + p.lc2))
+    assert dyn.gravity(np.array([math.pi / 2, 0.0]))[0] == pytest.approx(expected)
+
+
+def test_rk4_conserves_energy_without_torque_or_damping():
+    dyn = LegDynamics(LegParams())
+    x = np.array([0.6, 0.8, 0.0, 0.0])
+    e0 = dyn.energy(x)
+    scale = abs(dyn.potential(np.zeros(2)))
+    for _ in range(2000):
+        x = dyn.rk4_step(x, np.zeros(2), 0.001, 10)
+    assert abs(dyn.energy(x) - e0) < 1e-8 * scale
+    assert np.ptp([x[0], 0.6]) > 0.0
+
+
+def test_damping_dissipates_energy():
+    params = LegParams(damping=(1.0, 0.5))
+    dyn = LegDynamics(params)
+    x = np.array([0.6, 0.8, 0.0, 0.0])
+    e0 = dyn.energy(x)
+    for _ in range(1000):
+        x = dyn.rk4_step(x, np.zeros(2), 0.001, 10)
+    assert dyn.energy(x) < e0 - 0.01
+
+
+@pytest.mark.parametrize("method", ["euler", "lagrangian"])
+def test_discrete_models_agree_with_continuous_dynamics(method):
+    model = DiscreteModel(DiscreteModelConfig(dt=0.001, method=method))
+    dyn = model.dyn
+    for q, dq in zip(*random_states(10)):
+        x = np.r_[q, dq]
+        u = RNG.uniform(-20, 20, 2)
+        truth = dyn.rk4_step(x, u, 0.001, 20)
+        pred = model.predict(x, u)
+        np.testing.assert_allclose(pred[:2], x[:2] + 0.001 * x[2:], atol=1e-15)
+        np.testing.assert_allclose(pred[2:], truth[2:], atol=0.02)
+        ddq = np.array(dyn.acceleration(*q, *dq, *u))
+        np.testing.assert_allclose((pred[2:] - dq) / 0.001, ddq, rtol=0.05, atol=1.0)
+
+
+def test_euler_model_is_the_explicit_euler_step_of_eq3():
+    """x(k+1) = [q + T q̇; q̇ + T M⁻¹(u − C q̇ − G)] with M, C q̇, G written out from math.md §1
+    (leg_oracle), not from the model under test."""
+    model = DiscreteModel(DiscreteModelConfig(dt=0.001, method="euler"))
+    for q, dq in zip(*random_states(10)):
+        x = np.r_[q, dq]
+        u = RNG.uniform(-30, 30, 2)
+        M, cq, G = leg_terms(model.config.params, x)
+        expected = np.r_[q + 0.001 * dq, dq + 0.001 * np.linalg.solve(M, u - cq - G)]
+        np.testing.assert_allclose(model.predict(x, u), expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["euler", "lagrangian"])
+def test_the_torque_enters_through_T_times_the_inverse_mass_matrix(method):
+    """x(k+1)(u) − x(k+1)(0) = [0; T M⁻¹ u] (eq 8-10), M from math.md §1 (leg_oracle) at q(k) for
+    explicit Euler and at q(k+1) = q + T q̇ for the discrete Lagrangian form (eq 7)."""
+    model = DiscreteModel(DiscreteModelConfig(dt=0.001, method=method))
+    for q, dq in zip(*random_states(10)):
+        x = np.r_[q, dq]
+        u = RNG.uniform(-30, 30, 2)
+        at = x if method == "euler" else np.r_[q + 0.001 * dq, dq]
+        M, _, _ = leg_terms(model.config.params, at)
+        np.testing.assert_allclose(model.predict(x, u) - model.predict(x, np.zeros(2)),
+                                   np.r_[0.0, 0.0, 0.001 * np.linalg.solve(M, u)],
+                                   rtol=1e-9, atol=1e-12)
+
+
+def test_lagrangian_form_conserves_energy_better_than_nothing_and_is_stable():
+    model = DiscreteModel(DiscreteModelConfig(method="lagrangian"))
+    x = np.array([0.6, 0.8, 0.0, 0.0])
+    e0 = model.dyn.energy(x)
+    for _ in range(3000):
+        x = model.predict(x, np.zeros(2))
+    assert abs(model.dyn.energy(x) - e0) < 0.05 * abs(e0)
+
+
+@pytest.mark.parametrize("field,value", [("m1", 0.0), ("lc2", -0.1), ("I1", float("nan"))])
+def test_bad_leg_parameters_are_refused_by_name(field, value):
+    with pytest.raises(ParameterError, match=field):
+        LegParams(**{field: value})
+
+
+def test_bad_discretization_refused():
+    with pytest.raises(ParameterError, match="discretization"):
+        DiscreteModelConfig(method="rk4")
+    with pytest.raises(ParameterError, match="dt"):
+        DiscreteModelConfig(dt=0.0)
