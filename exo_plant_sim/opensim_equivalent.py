@@ -28,10 +28,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from exo_plant_sim.disturbance import DisturbanceConfig
 from exo_afoftsmc.base.dynamics import LegDynamics, LegParams
+from exo_plant_sim.disturbance import DisturbanceConfig
 from exo_plant_sim.opensim_plant import (COORDINATES, DEFAULT_MODEL, OpenSimPlant,
-                                         OpenSimPlantConfig, to_opensim)
+                                         OpenSimPlantConfig, child_body, descendants, joint_tree,
+                                         to_opensim)
 
 #: Poses (q1, q2) [rad] where M and G are compared: hip −0.4…1.0, knee 0…1.4 (gait's range).
 GRID = [(q1, q2) for q1 in np.linspace(-0.4, 1.0, 8) for q2 in np.linspace(0.0, 1.4, 8)]
@@ -80,16 +81,6 @@ def _down_angle(frm: np.ndarray, to: np.ndarray) -> float:
     return math.atan2(d[0], -d[1])
 
 
-def _descendants(children: dict[str, list[str]], root: str) -> list[str]:
-    out, todo = [], [root]
-    while todo:
-        body = todo.pop()
-        if body not in out:
-            out.append(body)
-            todo.extend(children.get(body, []))
-    return out
-
-
 def equivalent(plant: OpenSimPlant) -> Equivalent:
     """Equivalent two-link parameters of ``plant`` (built with muscles removed)."""
     model = plant.model
@@ -102,20 +93,11 @@ def equivalent(plant: OpenSimPlant) -> Equivalent:
         knee_c.setValue(state, float(q[1]), False)
         model.realizePosition(state)
 
-    joints = model.getJointSet()
-    children: dict[str, list[str]] = {}
-    joint_of: dict[str, object] = {}
-    for i in range(joints.getSize()):
-        j = joints.get(i)
-        parent = j.getParentFrame().findBaseFrame().getName()
-        children.setdefault(parent, []).append(j.getChildFrame().findBaseFrame().getName())
-        for c in range(j.numCoordinates()):
-            joint_of[j.get_coordinates(c).getName()] = j
+    children, joint_of = joint_tree(model)
     hip_j, knee_j = (joint_of[name] for name in COORDINATES)
-    thigh_root = hip_j.getChildFrame().findBaseFrame().getName()
-    shank_root = knee_j.getChildFrame().findBaseFrame().getName()
-    shank = _descendants(children, shank_root)
-    thigh = [b for b in _descendants(children, thigh_root) if b not in shank]
+    shank_root = child_body(knee_j)
+    shank = descendants(children, [shank_root])
+    thigh = [b for b in descendants(children, [child_body(hip_j)]) if b not in shank]
     bodyset = model.getBodySet()
 
     at(0.0)
@@ -123,6 +105,7 @@ def equivalent(plant: OpenSimPlant) -> Equivalent:
     knee = _vec(knee_j.getChildFrame().getPositionInGround(state))
     m1, com1, i1 = _segment([bodyset.get(b) for b in thigh], state)
     m2, com2, i2 = _segment([bodyset.get(b) for b in shank], state)
+    joints = model.getJointSet()
     distal = [joints.get(i) for i in range(joints.getSize())
               if joints.get(i).getParentFrame().findBaseFrame().getName() == shank_root]
     ankle = _vec(distal[0].getChildFrame().getPositionInGround(state)) if distal else None

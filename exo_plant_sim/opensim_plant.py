@@ -48,7 +48,7 @@ import numpy as np
 from exo_afoftsmc.base import validation as v
 from exo_afoftsmc.base.errors import InputError, SimulationError
 from exo_plant_sim.disturbance import Disturbance, DisturbanceConfig
-from exo_plant_sim.plant import Limits, check_limits
+from exo_plant_sim.plant import Limits, PlantBase, check_limits
 
 #: The model shipped with the package (OpenSim's Gait10dof18musc scaled to subject01; see
 #: data/README.md for its source and CC BY 3.0 credit).
@@ -144,7 +144,7 @@ class OpenSimPlantConfig:
 
 # ------------------------------------------------------------------ building the model
 
-def _joint_tree(model: Any) -> tuple[dict[str, list[str]], dict[str, Any]]:
+def joint_tree(model: Any) -> tuple[dict[str, list[str]], dict[str, Any]]:
     """(parent body → child bodies, coordinate name → its joint) of a finalised model."""
     children: dict[str, list[str]] = {}
     joint_of: dict[str, Any] = {}
@@ -152,25 +152,34 @@ def _joint_tree(model: Any) -> tuple[dict[str, list[str]], dict[str, Any]]:
     for i in range(joints.getSize()):
         joint = joints.get(i)
         parent = joint.getParentFrame().findBaseFrame().getName()
-        child = joint.getChildFrame().findBaseFrame().getName()
+        child = child_body(joint)
         children.setdefault(parent, []).append(child)
         for c in range(joint.numCoordinates()):
             joint_of[joint.get_coordinates(c).getName()] = joint
     return children, joint_of
 
 
+def child_body(joint: Any) -> str:
+    return joint.getChildFrame().findBaseFrame().getName()
+
+
+def descendants(children: dict[str, list[str]], roots: list[str]) -> list[str]:
+    """The ``roots`` and every body distal to them, in the order a depth-first walk meets them."""
+    out: list[str] = []
+    todo = list(roots)
+    while todo:
+        body = todo.pop()
+        if body not in out:
+            out.append(body)
+            todo.extend(children.get(body, []))
+    return out
+
+
 def moving_bodies(model: Any) -> set[str]:
     """Bodies moved by the two kept coordinates: the child of each kept joint, and everything
     distal to it (for the shipped model femur_r, tibia_r, talus_r, calcn_r, toes_r)."""
-    children, joint_of = _joint_tree(model)
-    todo = [joint_of[name].getChildFrame().findBaseFrame().getName() for name in COORDINATES]
-    seen: set[str] = set()
-    while todo:
-        body = todo.pop()
-        if body not in seen:
-            seen.add(body)
-            todo.extend(children.get(body, []))
-    return seen
+    children, joint_of = joint_tree(model)
+    return set(descendants(children, [child_body(joint_of[name]) for name in COORDINATES]))
 
 
 def _muscle_bodies(muscle: Any) -> set[str]:
@@ -210,7 +219,7 @@ def build_model(config: OpenSimPlantConfig) -> BuiltModel:
         raise InputError(str(path), f"the model lacks coordinate(s) {', '.join(missing)} "
                          f"(it has: {', '.join(names)})")
 
-    _, joint_of = _joint_tree(source)
+    _, joint_of = joint_tree(source)
     kept_joints = {joint_of[name].getName() for name in COORDINATES}
     welds: list[str] = []
     locked: list[str] = []
@@ -309,7 +318,7 @@ def _set_default_activation(osim: ModuleType, muscle: Any, value: float) -> None
 
 # ------------------------------------------------------------------ the plant
 
-class OpenSimPlant:
+class OpenSimPlant(PlantBase):
     """``x = plant.step(u)``: saturate u, add τ_d(k), integrate one period T in OpenSim with the
     torque held, apply hard stops. State and torques are in our joint convention.
 
@@ -330,29 +339,11 @@ class OpenSimPlant:
         self._manager = None
         self.reset(np.zeros(4) if x0 is None else x0)
 
-    @property
-    def saturation_count(self) -> np.ndarray:
-        return self.limits.saturation_count
-
-    @property
-    def limit_count(self) -> np.ndarray:
-        return self.limits.limit_count
-
     # -------------------------------------------------------------- state
     def reset(self, x0: np.ndarray) -> None:
-        x0 = np.asarray(x0, dtype=float)
-        if x0.shape != (4,) or not np.all(np.isfinite(x0)):
-            raise v.ParameterError("initial_state", "4 finite numbers [q1, q2, dq1, dq2]",
-                                   x0.tolist())
-        self.k = 0
-        self.applied = np.zeros(2)
-        self.last_disturbance = np.zeros(2)
+        x0 = self._restart(x0)
         self._set_controls(np.zeros(2))
         self._start(self.built.state, x0, 0.0)
-
-    @property
-    def t(self) -> float:
-        return self.k * self.config.dt
 
     def _start(self, state: Any, x: np.ndarray, time: float) -> None:
         """Write ``x`` (ours) into ``state`` at ``time`` and (re)start the integrator there."""

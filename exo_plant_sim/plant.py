@@ -3,13 +3,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from exo_afoftsmc.base import validation as v
+from exo_afoftsmc.base.dynamics import LegDynamics, LegParams
 from exo_afoftsmc.base.errors import InputError, SimulationError
 from exo_plant_sim.disturbance import Disturbance, DisturbanceConfig
-from exo_afoftsmc.base.dynamics import LegDynamics, LegParams
 
 
 @dataclass(frozen=True)
@@ -78,7 +79,38 @@ class Limits:
         return x
 
 
-class Plant:
+class PlantBase:
+    """What every plant backend shares: step counter and time, the torque last applied and the
+    disturbance last added, and the counters of its :class:`Limits`."""
+
+    config: Any
+    limits: Limits
+
+    @property
+    def t(self) -> float:
+        return self.k * self.config.dt
+
+    @property
+    def saturation_count(self) -> np.ndarray:
+        return self.limits.saturation_count
+
+    @property
+    def limit_count(self) -> np.ndarray:
+        return self.limits.limit_count
+
+    def _restart(self, x0: np.ndarray) -> np.ndarray:
+        """Step 0 from ``x0``, refused by name unless it is 4 finite numbers; returns it."""
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (4,) or not np.all(np.isfinite(x0)):
+            raise v.ParameterError("initial_state", "4 finite numbers [q1, q2, dq1, dq2]",
+                                   x0.tolist())
+        self.k = 0
+        self.applied = np.zeros(2)
+        self.last_disturbance = np.zeros(2)
+        return x0
+
+
+class Plant(PlantBase):
     """``x = plant.step(u)``: saturate u, add τ_d(k), integrate one period, apply hard stops."""
 
     def __init__(self, config: PlantConfig = PlantConfig(),
@@ -89,27 +121,8 @@ class Plant:
         self.limits = Limits(config.torque_limit, config.joint_lower, config.joint_upper)
         self.reset(np.zeros(4) if x0 is None else x0)
 
-    @property
-    def saturation_count(self) -> np.ndarray:
-        return self.limits.saturation_count
-
-    @property
-    def limit_count(self) -> np.ndarray:
-        return self.limits.limit_count
-
     def reset(self, x0: np.ndarray) -> None:
-        x0 = np.asarray(x0, dtype=float)
-        if x0.shape != (4,) or not np.all(np.isfinite(x0)):
-            raise v.ParameterError("initial_state", "4 finite numbers [q1, q2, dq1, dq2]",
-                                   x0.tolist())
-        self.x = x0.copy()
-        self.k = 0
-        self.applied = np.zeros(2)
-        self.last_disturbance = np.zeros(2)
-
-    @property
-    def t(self) -> float:
-        return self.k * self.config.dt
+        self.x = self._restart(x0).copy()
 
     def step(self, u: np.ndarray) -> np.ndarray:
         self.applied = self.limits.saturate(u)

@@ -167,6 +167,36 @@ class _DiscreteSmc:
         """Store this step's internals, one row per group, in ``signal_groups`` order."""
         self.signals[:] = rows
 
+    def _errors(self, x: np.ndarray, ref: RefSample) -> tuple[np.ndarray, np.ndarray]:
+        """(e1, e2): position and velocity errors x_d(k) − x(k)."""
+        e = ref.x_d - x
+        return e[:2], e[2:]
+
+    def _model_step(self, x: np.ndarray, ref: RefSample) -> tuple[np.ndarray, np.ndarray]:
+        """(x_d(k+1) − f(x(k)), M̂(q)/T) of the nominal model x(k+1) = f(x) + b u (eq 7-10):
+        what the torque must add to reach the reference next step, and the matrix it goes
+        through."""
+        f, mb = self.model.terms(x)
+        return ref.x_d_next - f, mb / self.dt
+
+
+class _GaoReaching(_DiscreteSmc):
+    """The baselines' reaching term −(1 − q T) s + ε T sgn(s) (Gao's law, eq 50 and 52)."""
+
+    signal_groups = ("e1", "e2", "s", "u_eq", "u_sw", "u")
+
+    def __init__(self, config: CsmcConfig | FtsmcConfig, model: DiscreteModel) -> None:
+        super().__init__(model, config.dt)
+        self.update_config(config)
+
+    def update_config(self, config: CsmcConfig | FtsmcConfig) -> None:
+        self.config = config
+        self.eps = np.array(config.eps_c)
+        self.decay = 1.0 - config.q_c * config.dt
+
+    def _reach(self, s: np.ndarray) -> np.ndarray:
+        return -self.decay * s + self.eps * self.dt * np.sign(s)
+
 
 class Afoftsmc(_DiscreteSmc):
     """Adaptive fractional-order fast-terminal SMC."""
@@ -231,12 +261,9 @@ class Afoftsmc(_DiscreteSmc):
         return p * self.q * s - cfg.dt * p * phi * sig_alpha, p
 
     def step(self, x: np.ndarray, ref: RefSample) -> np.ndarray:
-        e = ref.x_d - x
-        e1, e2 = e[:2], e[2:]
+        e1, e2 = self._errors(x, ref)
         s, frac = self.surface(e1, e2)
-        f, mb = self.model.terms(x)
-        nxt = ref.x_d_next - f
-        inv_c1b = mb / self.dt
+        nxt, inv_c1b = self._model_step(x, ref)
         frac_eq = frac
         if self.config.predict_fractional:
             frac_eq = self.gl.peek(sig(nxt[:2], self.config.beta))
@@ -252,63 +279,43 @@ class Afoftsmc(_DiscreteSmc):
         return u
 
 
-class Csmc(_DiscreteSmc):
+class Csmc(_GaoReaching):
     """Conventional discrete SMC with Gao's reaching law (eq 49-50)."""
 
     name = "csmc"
-    signal_groups = ("e1", "e2", "s", "u_eq", "u_sw", "u")
-
-    def __init__(self, config: CsmcConfig, model: DiscreteModel) -> None:
-        super().__init__(model, config.dt)
-        self.update_config(config)
 
     def update_config(self, config: CsmcConfig) -> None:
-        self.config = config
+        super().update_config(config)
         self.c = np.array(config.c)
-        self.eps = np.array(config.eps_c)
-        self.decay = 1.0 - config.q_c * config.dt
 
     def step(self, x: np.ndarray, ref: RefSample) -> np.ndarray:
-        e = ref.x_d - x
-        e1, e2 = e[:2], e[2:]
+        e1, e2 = self._errors(x, ref)
         s = self.c * e1 + e2
-        f, mb = self.model.terms(x)
-        nxt = ref.x_d_next - f
-        inv_cb = mb / self.dt
+        nxt, inv_cb = self._model_step(x, ref)
         u_eq = inv_cb @ (self.c * nxt[:2] + nxt[2:])
-        u_sw = inv_cb @ (-self.decay * s + self.eps * self.dt * np.sign(s))
+        u_sw = inv_cb @ self._reach(s)
         u = u_eq + u_sw
         self._record(e1, e2, s, u_eq, u_sw, u)
         return u
 
 
-class Ftsmc(_DiscreteSmc):
+class Ftsmc(_GaoReaching):
     """Discrete fast-terminal SMC (eq 51-52), corrected (default) or as printed."""
 
     name = "ftsmc"
-    signal_groups = ("e1", "e2", "s", "u_eq", "u_sw", "u")
-
-    def __init__(self, config: FtsmcConfig, model: DiscreteModel) -> None:
-        super().__init__(model, config.dt)
-        self.update_config(config)
 
     def update_config(self, config: FtsmcConfig) -> None:
-        self.config = config
+        super().update_config(config)
         self.c1 = np.array(config.c1)
         self.c2 = np.array(config.c2)
-        self.eps = np.array(config.eps_c)
-        self.decay = 1.0 - config.q_c * config.dt
 
     def step(self, x: np.ndarray, ref: RefSample) -> np.ndarray:
         cfg = self.config
-        e = ref.x_d - x
-        e1, e2 = e[:2], e[2:]
+        e1, e2 = self._errors(x, ref)
         terminal = self.c2 * sig(e1, cfg.alpha)
         s = self.c1 * e1 + e2 + terminal
-        f, mb = self.model.terms(x)
-        nxt = ref.x_d_next - f
-        inv_cb = mb / self.dt
-        reach = -self.decay * s + self.eps * self.dt * np.sign(s)
+        nxt, inv_cb = self._model_step(x, ref)
+        reach = self._reach(s)
         if cfg.literal_eq51:
             u_eq = inv_cb @ (self.c1 * nxt[:2] + nxt[2:])
             reach = reach - self.c2 * sig(s, cfg.alpha)

@@ -375,27 +375,35 @@ def wants_help(args: Sequence[str]) -> bool:
 
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
              specs: Iterable[ParamSpec] = (), doc: str = "") -> int:
-    """The Jazzy main form: init, build, spin, clean shutdown.
-
-    A node may end its own run by completing ``node.done`` (an rclpy Future) with an exit code.
-    Exit code 0 on a clean stop, 2 if the node refused its parameters, 1 on another error
-    (its message goes to stderr). ``--help`` prints the parameters and exits 0."""
+    """The Jazzy main form of one node: ``--help`` prints the parameters and exits 0, else
+    :func:`run_nodes` with this node alone."""
     argv = list(sys.argv if args is None else args)
     if wants_help(argv):
         print(usage(getattr(factory, "prog", factory.__name__), doc, specs))
         return 0
+    return run_nodes([factory], argv)
+
+
+def run_nodes(factories: Sequence[Callable[[], Node]], argv: Sequence[str]) -> int:
+    """Init, build the nodes in order, spin them on one executor, clean shutdown.
+
+    The last node may end the run by completing ``node.done`` (an rclpy Future) with an exit
+    code. Exit code 0 on a clean stop, 2 if a node refused its parameters, 1 on another error
+    (its message goes to stderr). Each node's ``close()`` (a controller's final safe command)
+    runs, last node first, whatever ended the run."""
     try:
         stop = init_without_signal_handlers(argv)
     except Exception as exc:  # rcl reports a bad params file or argument here
         print(f"[ERROR] cannot start: {exc}", file=sys.stderr, flush=True)
         return 2
-    node = None
+    nodes: list[Node] = []
     code = 0
     executor = make_executor()
     try:
-        node = factory()
-        executor.add_node(node)
-        done = getattr(node, "done", None)
+        for factory in factories:
+            nodes.append(factory())
+            executor.add_node(nodes[-1])
+        done = getattr(nodes[-1], "done", None)
         spin(executor, done, stop=stop)
         if done is not None and done.done():
             code = done.result()
@@ -411,11 +419,11 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
         print(f"[ERROR] {traceback.format_exc()}", file=sys.stderr, flush=True)
         code = 1
     finally:
-        if node is not None:
+        realtime.restore()
+        for node in reversed(nodes):
             close = getattr(node, "close", None)
             if close is not None:
                 close()
-            realtime.restore()
             node.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown()

@@ -24,9 +24,7 @@ import tempfile
 from pathlib import Path
 from typing import Sequence
 
-import rclpy
 import yaml
-from rclpy.executors import ExternalShutdownException
 
 from exo_afoftsmc.ros import ros_io
 from exo_afoftsmc.base.config_files import case_file, config_dir
@@ -117,35 +115,7 @@ def run(args: argparse.Namespace) -> int:
         ros_args = ["exo_composed", "--ros-args"]
         for f in params_files(args, overlay):
             ros_args += ["--params-file", str(f)]
-        stop = ros_io.init_without_signal_handlers(ros_args)
-        executor = ros_io.make_executor()
-        nodes = []
-        code = 0
-        try:
-            for cls in (ReferenceNode, ControllerNode, PlantSimNode):
-                nodes.append(cls())
-                executor.add_node(nodes[-1])
-            plant = nodes[-1]
-            ros_io.spin(executor, plant.done, stop=stop)
-            if plant.done.done():
-                code = plant.done.result()
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        except ParameterError as exc:
-            print(f"[ERROR] {exc}", file=sys.stderr, flush=True)
-            code = 2
-        except ExoError as exc:
-            print(f"[ERROR] {exc}", file=sys.stderr, flush=True)
-            code = 1
-        finally:
-            for node in reversed(nodes):
-                close = getattr(node, "close", None)
-                if close is not None:
-                    close()
-                node.destroy_node()
-            executor.shutdown()
-            rclpy.try_shutdown()
-    return code
+        return ros_io.run_nodes([ReferenceNode, ControllerNode, PlantSimNode], ros_args)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
