@@ -60,8 +60,7 @@ class AfoftsmcConfig:
     dt: float = 0.001
 
     def __post_init__(self) -> None:
-        _store_joint_vector(self, "c1", v.per_joint_positive)
-        _store_joint_vector(self, "c2", v.per_joint_positive)
+        _store_positive_gains(self, "c1", "c2")
         v.finite("lambda", self.lam)
         v.odd_ratio("beta", self.beta_q, self.beta_p)
         v.positive("epsilon", self.epsilon)
@@ -92,8 +91,7 @@ class CsmcConfig:
     dt: float = 0.001
 
     def __post_init__(self) -> None:
-        _store_joint_vector(self, "c", v.per_joint_positive)
-        _store_joint_vector(self, "eps_c", v.per_joint_positive)
+        _store_positive_gains(self, "c", "eps_c")
         v.positive("dt", self.dt)
         _check_gao_rate(self.q_c, self.dt)
 
@@ -112,9 +110,7 @@ class FtsmcConfig:
     dt: float = 0.001
 
     def __post_init__(self) -> None:
-        _store_joint_vector(self, "c1", v.per_joint_positive)
-        _store_joint_vector(self, "c2", v.per_joint_positive)
-        _store_joint_vector(self, "eps_c", v.per_joint_positive)
+        _store_positive_gains(self, "c1", "c2", "eps_c")
         v.in_open_interval("alpha", self.alpha, 0.0, 1.0)
         v.positive("dt", self.dt)
         _check_gao_rate(self.q_c, self.dt)
@@ -126,6 +122,12 @@ def _store_joint_vector(cfg: object, name: str, check) -> np.ndarray:
     arr = check(name, getattr(cfg, name))
     object.__setattr__(cfg, name, (float(arr[0]), float(arr[1])))
     return np.array(arr)
+
+
+def _store_positive_gains(cfg: object, *names: str) -> None:
+    """Each of ``names`` checked as 2 numbers > 0 (hip, knee) and stored as a float pair."""
+    for name in names:
+        _store_joint_vector(cfg, name, v.per_joint_positive)
 
 
 def _check_gao_rate(q_c: float, dt: float) -> None:
@@ -181,7 +183,8 @@ class _DiscreteSmc:
 
 
 class _GaoReaching(_DiscreteSmc):
-    """The baselines' reaching term −(1 − q T) s + ε T sgn(s) (Gao's law, eq 50 and 52)."""
+    """The baselines: u = M̂/T (eq + reach), with Gao's reaching term −(1 − q T) s + ε T sgn(s)
+    (eq 50 and 52). A baseline gives its surface s and the equivalent term in :meth:`_terms`."""
 
     signal_groups = ("e1", "e2", "s", "u_eq", "u_sw", "u")
 
@@ -196,6 +199,21 @@ class _GaoReaching(_DiscreteSmc):
 
     def _reach(self, s: np.ndarray) -> np.ndarray:
         return -self.decay * s + self.eps * self.dt * np.sign(s)
+
+    def _terms(self, e1: np.ndarray, e2: np.ndarray, nxt: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(s, eq, reach) of this law, given the errors and x_d(k+1) − f(x(k))."""
+        raise NotImplementedError
+
+    def step(self, x: np.ndarray, ref: RefSample) -> np.ndarray:
+        e1, e2 = self._errors(x, ref)
+        nxt, inv_cb = self._model_step(x, ref)
+        s, eq, reach = self._terms(e1, e2, nxt)
+        u_eq = inv_cb @ eq
+        u_sw = inv_cb @ reach
+        u = u_eq + u_sw
+        self._record(e1, e2, s, u_eq, u_sw, u)
+        return u
 
 
 class Afoftsmc(_DiscreteSmc):
@@ -288,15 +306,10 @@ class Csmc(_GaoReaching):
         super().update_config(config)
         self.c = np.array(config.c)
 
-    def step(self, x: np.ndarray, ref: RefSample) -> np.ndarray:
-        e1, e2 = self._errors(x, ref)
+    def _terms(self, e1: np.ndarray, e2: np.ndarray, nxt: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         s = self.c * e1 + e2
-        nxt, inv_cb = self._model_step(x, ref)
-        u_eq = inv_cb @ (self.c * nxt[:2] + nxt[2:])
-        u_sw = inv_cb @ self._reach(s)
-        u = u_eq + u_sw
-        self._record(e1, e2, s, u_eq, u_sw, u)
-        return u
+        return s, self.c * nxt[:2] + nxt[2:], self._reach(s)
 
 
 class Ftsmc(_GaoReaching):
@@ -309,22 +322,15 @@ class Ftsmc(_GaoReaching):
         self.c1 = np.array(config.c1)
         self.c2 = np.array(config.c2)
 
-    def step(self, x: np.ndarray, ref: RefSample) -> np.ndarray:
+    def _terms(self, e1: np.ndarray, e2: np.ndarray, nxt: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         cfg = self.config
-        e1, e2 = self._errors(x, ref)
         terminal = self.c2 * sig(e1, cfg.alpha)
         s = self.c1 * e1 + e2 + terminal
-        nxt, inv_cb = self._model_step(x, ref)
         reach = self._reach(s)
         if cfg.literal_eq51:
-            u_eq = inv_cb @ (self.c1 * nxt[:2] + nxt[2:])
-            reach = reach - self.c2 * sig(s, cfg.alpha)
-        else:
-            u_eq = inv_cb @ (self.c1 * nxt[:2] + nxt[2:] + terminal)
-        u_sw = inv_cb @ reach
-        u = u_eq + u_sw
-        self._record(e1, e2, s, u_eq, u_sw, u)
-        return u
+            return s, self.c1 * nxt[:2] + nxt[2:], reach - self.c2 * sig(s, cfg.alpha)
+        return s, self.c1 * nxt[:2] + nxt[2:] + terminal, reach
 
 
 @dataclass(frozen=True)
