@@ -318,7 +318,7 @@ def _monte_carlo_requested(argv: Sequence[str]) -> bool:
 def main(argv: Sequence[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     if _monte_carlo_requested(argv):  # the offline Monte-Carlo study: no ROS processes
-        from exo_afoftsmc.studies.monte_carlo import main as monte_carlo_main
+        from exo_afoftsmc.studies.monte_carlo.cli import main as monte_carlo_main
         raise SystemExit(monte_carlo_main(argv))
     args = parse_args(argv)
     controllers = args.compare or [args.controller or "afoftsmc"]

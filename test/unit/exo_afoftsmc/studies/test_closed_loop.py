@@ -1,11 +1,13 @@
-"""The offline closed loop: what it records, determinism, run length, and the standard cases'
-physics (math.md §6)."""
+"""The offline closed loop: what it records, determinism, run length, the standard cases'
+physics (math.md §6), and a sensor between plant and law (what the law sees, and when its
+reference is sampled behind a measurement delay)."""
 import math
 import time
 
 import numpy as np
 import pytest
 
+from exo_afoftsmc.control.sensor import Sensor, SensorConfig
 from exo_afoftsmc.studies.closed_loop import RunResult, run
 from exo_afoftsmc.studies.scenario import load_scenario
 from exo_plant_sim.disturbance import DisturbanceConfig
@@ -134,3 +136,80 @@ def test_wall_time_of_one_3s_run_is_printed():
     wall = time.perf_counter() - t0
     print(f"one {scenario.duration:g} s AFOFTSMC run ({len(result.t)} steps): {wall:.3f} s wall")
     assert len(result.t) == 3000
+
+
+# ---- the sensor between plant and law ------------------------------------------------------
+
+def _loop(sensor=None, controller="afoftsmc", case="mismatch_offset", duration=0.1):
+    gait, law, plant, steps = load_scenario(controller, case, duration=duration).build()
+    return run(gait, law, plant, steps, sensor=sensor)
+
+
+def test_ideal_sensor_gives_the_plain_loop_bit_for_bit():
+    plain = _loop()
+    ideal = _loop(Sensor(SensorConfig(), seed=3))
+    for name in ("x", "x_d", "u", "u_applied", "signals"):
+        np.testing.assert_array_equal(getattr(ideal, name), getattr(plain, name))
+
+
+class Recorder:
+    """A law stand-in that records what it is given."""
+
+    name = "recorder"
+    signal_groups = ("s",)
+
+    def __init__(self):
+        self.signals = np.zeros((1, 2))
+        self.seen = []
+
+    def step(self, x, ref):
+        self.seen.append(np.array(x))
+        return np.zeros(2)
+
+    def reset(self):
+        self.seen.clear()
+
+
+def test_one_step_delay_shows_the_law_the_previous_state():
+    gait, _, plant, _ = load_scenario("csmc", "nominal", duration=0.05).build()
+    law = Recorder()
+    result = run(gait, law, plant, 50, sensor=Sensor(SensorConfig(delay=1)))
+    seen = np.array(law.seen)
+    np.testing.assert_array_equal(seen[1:], result.x[:-1])   # y(k) = x(k − 1)
+    np.testing.assert_array_equal(seen[0], result.x[0])      # the first reading fills the line
+
+
+def test_closed_loop_without_a_sensor_is_unchanged():
+    """The default argument keeps run() as it was: the law sees the true state itself."""
+    gait, _, plant, _ = load_scenario("csmc", "nominal", duration=0.02).build()
+    law = Recorder()
+    result = run(gait, law, plant, 20)
+    np.testing.assert_array_equal(np.array(law.seen), result.x)
+
+
+class LeadRecorder(Recorder):
+    """A delay-compensated law stand-in: records the time of the reference it is given."""
+
+    def __init__(self, lead):
+        super().__init__()
+        self.lead_time = lead
+        self.times = []
+
+    def step(self, x, ref):
+        self.times.append(ref.t)
+        return super().step(x, ref)
+
+
+@pytest.mark.parametrize("sensor_delay, lead_steps", [(0, 1), (1, 1), (2, 2), (2, 1), (1, 0)])
+def test_every_law_gets_the_reference_at_the_measurement_time_plus_its_lead(sensor_delay,
+                                                                           lead_steps):
+    """What the study's +predict relies on: behind a sensor delay d the loop gives the law the
+    reference at t(k − d) + lead (the node's state stamp + lead), t(0) + lead while the sensor
+    still repeats its first reading; with delay_steps = d that is the reference at t(k)."""
+    gait, _, plant, _ = load_scenario("csmc", "nominal", duration=0.02).build()
+    dt = plant.config.dt
+    law = LeadRecorder(lead_steps * dt)
+    run(gait, law, plant, 20, sensor=Sensor(SensorConfig(delay=sensor_delay)))
+    k = np.arange(20)
+    np.testing.assert_allclose(law.times, (np.maximum(k - sensor_delay, 0) + lead_steps) * dt,
+                               atol=1e-12)
