@@ -48,7 +48,8 @@ SECTIONS = ("laws", "offline", "controller", "lockstep", "composed", "realtime",
 #: ``--before`` older than that would mix two versions.)
 HOT_PATH = ("exo_afoftsmc/control/sliding_mode.py", "exo_afoftsmc/control/fractional.py",
             "exo_afoftsmc/base/dynamics.py", "exo_reference/trajectory.py",
-            "exo_afoftsmc/controller/node.py", "exo_afoftsmc/ros/ros_io.py", "exo_afoftsmc/control/safety.py")
+            "exo_afoftsmc/controller/node.py", "exo_afoftsmc/controller/reference_input.py",
+            "exo_afoftsmc/ros/ros_io.py", "exo_afoftsmc/control/safety.py")
 PACKAGES = ("exo_afoftsmc", "exo_plant_sim", "exo_reference", "config")
 #: Middleware deliveries (one publish reaching one subscriber) per lockstep step, 4 processes.
 #: /joint_states to controller and recorder, the effort command to plant and recorder, the

@@ -5,8 +5,8 @@ from typing import Any, Mapping
 
 from exo_afoftsmc.base.param_spec import ParamSpec, resolve
 from exo_afoftsmc.base.leg import JOINT_NAMES
-from exo_reference.gait import (ANGLE_UNITS, LIMIT_LOWER, LIMIT_UPPER, GaitConfig,
-                                GaitReference, side_of)
+from exo_reference.gait import LIMIT_LOWER, LIMIT_UPPER, GaitConfig, GaitReference
+from exo_reference.gait_files import ANGLE_UNITS, side_of
 from exo_reference.session import Session, SessionConfig
 
 GAIT_PARAMS = [

@@ -30,13 +30,15 @@ standing posture. An e-stop is the one discontinuity: the reference holds the po
 A session is a pure function of its configuration and of the list of commands received: each
 command takes effect ``command_lead`` after its request time (an e-stop at once), and the whole
 timeline is rebuilt from that list, so what was decided before a command's effective time never
-changes, and a scripted session (:func:`parse_script`) is deterministic. A start, stop or e-stop
-received while a script runs ends the script (the operator has taken over); an e-stop also
-cancels commands still waiting for their effective time.
+changes, and a scripted session (:func:`~exo_reference.session_script.parse_script`) is
+deterministic. A start, stop or e-stop received while a script runs ends the script (the operator
+has taken over); an e-stop also cancels commands still waiting for their effective time.
+
+The channels w, c, r, h and the integrated phase are in :mod:`exo_reference.session_timeline`,
+the script's grammar in :mod:`exo_reference.session_script`.
 """
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass, replace
 from typing import Sequence
@@ -47,80 +49,14 @@ from exo_afoftsmc.base import validation
 from exo_afoftsmc.base.errors import ParameterError
 from exo_afoftsmc.base.signals import RefSample
 from exo_reference.gait import CYCLE_GRID, GaitConfig, GaitReference
+from exo_reference.session_script import FACTORS, ScriptItem, ScriptRun, parse_script
+from exo_reference.session_timeline import Timeline
 
 MODES: tuple[str, ...] = ("standing", "starting", "walking", "stopping")
-#: The live factors, by the GaitConfig field that sets their initial value.
-FACTORS: dict[str, str] = {"cadence": "cadence_scale", "rom": "rom_scale",
-                           "step_height": "step_height_scale"}
 COMMANDS: tuple[str, ...] = ("start", "stop", "estop", *FACTORS)
-SCRIPT_ACTIONS: tuple[str, ...] = ("stand", "walk", "stop")
-_BISECTIONS = 200
 _UNBOUNDED = 1e6
 #: A phase this close to a stop phase is on it [cycles] (a walk of N cycles ends on one).
 _PHASE_TOLERANCE = 1e-9
-
-
-@dataclass(frozen=True)
-class ScriptItem:
-    """One line of a session script: ``stand <s>``, ``walk <cycles> [factor=value ...]``, ``stop``."""
-
-    action: str
-    amount: float = 0.0
-    settings: tuple[tuple[str, float], ...] = ()
-
-    def __str__(self) -> str:
-        words = [self.action] + ([f"{self.amount:g}"] if self.action != "stop" else [])
-        return " ".join(words + [f"{k}={v:g}" for k, v in self.settings])
-
-
-def parse_script(text: str) -> tuple[ScriptItem, ...]:
-    """Items separated by ``;`` or new lines, e.g. ``"stand 1; walk 6 cadence=1.0; walk 4
-    cadence=0.8; stop"``. ``stand S``: stand S seconds (stopping first if walking); ``walk N``:
-    walk N gait cycles (starting first if standing; the cycles count from the item's start),
-    with optional ``cadence=``, ``rom=``, ``step_height=`` settings; ``stop``: stop, and go on
-    once standing. Raises ParameterError naming the item."""
-    if not isinstance(text, str):
-        raise ParameterError("session.script", "a string of items separated by ';'", text)
-    items = []
-    for raw in text.replace("\n", ";").split(";"):
-        words = raw.split()
-        if not words:
-            continue
-        action, rest = words[0].lower(), words[1:]
-        if action not in SCRIPT_ACTIONS:
-            raise ParameterError("session.script", "items 'stand <seconds>', 'walk <cycles> "
-                                 "[cadence=x] [rom=x] [step_height=x]' or 'stop'", raw.strip())
-        amount = 0.0
-        if action != "stop":
-            if not rest:
-                raise ParameterError("session.script", f"'{action}' followed by a number "
-                                     f"({'seconds' if action == 'stand' else 'gait cycles'})",
-                                     raw.strip())
-            amount = _script_number(rest.pop(0), raw)
-            if not amount > 0.0:
-                raise ParameterError("session.script", f"a {action} amount > 0", raw.strip())
-        settings = []
-        for word in rest:
-            key, sep, value = word.partition("=")
-            if action != "walk" or not sep or key not in FACTORS:
-                raise ParameterError("session.script", "settings only on 'walk', as "
-                                     + ", ".join(f"{k}=<value>" for k in FACTORS), raw.strip())
-            number = _script_number(value, raw)
-            if not number > 0.0:
-                raise ParameterError("session.script", f"{key} > 0", raw.strip())
-            settings.append((key, number))
-        items.append(ScriptItem(action, amount, tuple(settings)))
-    return tuple(items)
-
-
-def _script_number(word: str, raw: str) -> float:
-    try:
-        value = float(word)
-    except ValueError:
-        raise ParameterError("session.script", f"a number where '{word}' is", raw.strip()) from None
-    if not math.isfinite(value):
-        raise ParameterError("session.script", "finite numbers", raw.strip())
-    return value
 
 
 @dataclass(frozen=True)
@@ -133,7 +69,8 @@ class SessionConfig:
     heel strike, 0.5 about the left one); ``change_time`` [s] the ramp of a live cadence, ROM
     or step-height change; ``command_lead`` [s] how long after its request a command takes
     effect (the reference reaches the controller that much ahead); ``script`` what to do
-    unattended (:func:`parse_script`, a string or parsed items)."""
+    unattended (:func:`~exo_reference.session_script.parse_script`, a string or parsed
+    items)."""
 
     standing: tuple[float, float] = (0.0, 0.0)
     start_steps: float = 2.0
@@ -182,137 +119,6 @@ class Decision:
     accepted: bool
     reason: str
     t: float
-
-
-def _smoothstep(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """s, ds/du, d2s/du2 and the integral of s from 0 to u, for u in [0, 1]."""
-    u2 = u * u
-    s = u2 * u * (10.0 + u * (-15.0 + 6.0 * u))
-    s1 = u2 * (30.0 + u * (-60.0 + 30.0 * u))
-    s2 = u * (60.0 + u * (-180.0 + 120.0 * u))
-    integral = u2 * u2 * (2.5 + u * (-3.0 + u))
-    return s, s1, s2, integral
-
-
-class _Channel:
-    """A scalar of time: piece k ramps from a_k to b_k over [t0_k, t0_k + d_k] (d_k = 0: a step,
-    a_k = b_k) and holds b_k until the next piece. ``extra`` is per-piece data (the phase at t0
-    for the cadence, the hold pose for the weight)."""
-
-    def __init__(self, value: float, extra: object = None) -> None:
-        self.t0: list[float] = [0.0]
-        self.a: list[float] = [value]
-        self.b: list[float] = [value]
-        self.d: list[float] = [0.0]
-        self.extra: list[object] = [extra]
-        self._arrays: tuple[np.ndarray, ...] | None = None
-
-    def arrays(self) -> tuple[np.ndarray, ...]:
-        """t0, a, b, d and extra as arrays (kept until the channel changes)."""
-        if self._arrays is None:
-            extra = (np.array([np.asarray(e, dtype=float) for e in self.extra])
-                     if self.extra[0] is not None else np.zeros(len(self.extra)))
-            self._arrays = (np.array(self.t0), np.array(self.a), np.array(self.b),
-                            np.array(self.d), extra)
-        return self._arrays
-
-    @property
-    def target(self) -> float:
-        return self.b[-1]
-
-    @property
-    def busy_until(self) -> float:
-        return self.t0[-1] + self.d[-1]
-
-    def index(self, t: float) -> int:
-        return max(bisect.bisect_right(self.t0, t) - 1, 0)
-
-    def add(self, t0: float, a: float, b: float, d: float, extra: object = None) -> None:
-        self.truncate_after(t0)
-        if self.t0[-1] == t0:
-            for column in (self.t0, self.a, self.b, self.d, self.extra):
-                column.pop()
-        if d == 0.0:
-            a = b
-        self._arrays = None
-        self.t0.append(t0)
-        self.a.append(a)
-        self.b.append(b)
-        self.d.append(d)
-        self.extra.append(extra)
-
-    def truncate_after(self, t: float) -> None:
-        self._arrays = None
-        while len(self.t0) > 1 and self.t0[-1] > t:
-            for column in (self.t0, self.a, self.b, self.d, self.extra):
-                column.pop()
-
-    def value(self, t: float) -> float:
-        k = self.index(t)
-        if self.d[k] == 0.0:
-            return self.b[k]
-        u = min(max((t - self.t0[k]) / self.d[k], 0.0), 1.0)
-        return self.a[k] + (self.b[k] - self.a[k]) * float(_smoothstep(np.array(u))[0])
-
-    def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Per time: value, first and second derivative, the piece index, tau = t - t0 and
-        u in [0, 1]."""
-        t0, a, b, d, _ = self.arrays()
-        k = np.clip(np.searchsorted(t0, t, side="right") - 1, 0, None)
-        a, b, d = a[k], b[k], d[k]
-        tau = t - t0[k]
-        ramp = d > 0.0
-        safe_d = np.where(ramp, d, 1.0)
-        u = np.where(ramp, np.clip(tau / safe_d, 0.0, 1.0), 1.0)
-        s, s1, s2, _ = _smoothstep(u)
-        span = np.where(ramp, b - a, 0.0)
-        return (a + (b - a) * np.where(ramp, s, 1.0), span * s1 / safe_d,
-                span * s2 / (safe_d * safe_d), k, tau, u)
-
-
-class _Timeline:
-    """The session decided so far: the four channels and the mode transitions."""
-
-    def __init__(self, session: Session) -> None:
-        self.cadence = _Channel(session.initial["cadence"], session.start_phase)
-        self.rom = _Channel(session.initial["rom"])
-        self.step_height = _Channel(session.initial["step_height"])
-        self.weight = _Channel(0.0, np.array(session.config.standing))
-        self.events: list[tuple[float, str, str, bool]] = [(0.0, "standing", "session start", False)]
-        self.halted = False
-
-    def factor(self, name: str) -> _Channel:
-        return getattr(self, name)
-
-    def mode_at(self, t: float) -> str:
-        mode = self.events[0][1]
-        for when, what, _, _ in self.events:
-            if when > t:
-                break
-            mode = what
-        return mode
-
-    def next_event(self, t: float) -> tuple[float, str, str, bool] | None:
-        later = [e for e in self.events if e[0] > t]
-        return min(later, key=lambda e: e[0]) if later else None
-
-    def standing_at(self) -> float:
-        """When the last scheduled transition into standing happens."""
-        return max(e[0] for e in self.events if e[1] == "standing")
-
-    def add_event(self, t: float, mode: str, reason: str, forced: bool = False) -> None:
-        self.events.append((t, mode, reason, forced))
-        self.events.sort(key=lambda e: e[0])
-
-
-@dataclass
-class _Script:
-    items: tuple[ScriptItem, ...]
-    index: int = 0
-    due: tuple = ("time", 0.0)
-    last: float = 0.0
-    active: bool = True
-    note: str = ""
 
 
 class Session:
@@ -435,9 +241,9 @@ class Session:
         return decisions
 
     def _compile(self, commands: Sequence[tuple], watch: Sequence[tuple] = ()
-                 ) -> tuple[_Timeline, _Script, list[Decision]]:
-        tl = _Timeline(self)
-        script = _Script(self.config.script)
+                 ) -> tuple[Timeline, ScriptRun, list[Decision]]:
+        tl = Timeline(self.initial, self.start_phase, self.config.standing, self.period)
+        script = ScriptRun(self.config.script)
         decisions: dict[int, Decision] = {}
         pending = list(commands)
         while True:
@@ -457,17 +263,17 @@ class Session:
             self._run_item(tl, script, due)
         return tl, script, [decisions[w[1]] for w in watch]
 
-    def _due(self, tl: _Timeline, script: _Script) -> float:
+    def _due(self, tl: Timeline, script: ScriptRun) -> float:
         kind = script.due[0]
         if kind == "time":
             due = script.due[1]
         elif kind == "standing":
             due = tl.standing_at() + script.due[1]
         else:
-            due = self._time_of_phase(tl, script.due[1], script.due[2])
+            due = tl.cadence.time_of_phase(script.due[1], script.due[2])
         return max(due, script.last)
 
-    def _run_item(self, tl: _Timeline, script: _Script, t: float) -> None:
+    def _run_item(self, tl: Timeline, script: ScriptRun, t: float) -> None:
         item = script.items[script.index]
         script.last = t
         mode = tl.mode_at(t)
@@ -497,14 +303,14 @@ class Session:
                 ok, why = self._start(tl, t, f"script: {item}")
                 script.due = ("phase", self.start_phase + item.amount, t)
             elif ok:
-                script.due = ("phase", self._phase(tl, t) + item.amount, t)
+                script.due = ("phase", tl.cadence.phase(t) + item.amount, t)
         if not ok:
             script.active = False
             script.note = f"script item {script.index + 1} '{item}' at t = {t:.3f} s refused: {why}"
             return
         script.index += 1
 
-    def _apply(self, tl: _Timeline, command: str, t: float, value: float | None,
+    def _apply(self, tl: Timeline, command: str, t: float, value: float | None,
                reason: str) -> tuple[bool, str]:
         if command == "start":
             return self._start(tl, t, reason)
@@ -514,7 +320,7 @@ class Session:
             return self._estop(tl, t, reason)
         return self._set(tl, command, t, float(value))
 
-    def _start(self, tl: _Timeline, t: float, reason: str) -> tuple[bool, str]:
+    def _start(self, tl: Timeline, t: float, reason: str) -> tuple[bool, str]:
         mode = tl.mode_at(t)
         upcoming = tl.next_event(t)
         if mode != "standing" or upcoming is not None:
@@ -533,15 +339,15 @@ class Session:
         tl.halted = False
         return True, f"starting at t = {t:.3f} s, walking from t = {t + length:.3f} s"
 
-    def _stop(self, tl: _Timeline, t: float, reason: str) -> tuple[bool, str]:
+    def _stop(self, tl: Timeline, t: float, reason: str) -> tuple[bool, str]:
         mode = tl.mode_at(t)
         upcoming = tl.next_event(t)
         if mode not in ("starting", "walking") or (upcoming is not None and upcoming[1] != "walking"):
             return False, self._busy(mode, upcoming, "stop")
         begin = max(t, tl.weight.busy_until)
-        phase = self._phase(tl, begin)
+        phase = tl.cadence.phase(begin)
         target = min(p + math.ceil(phase - p - _PHASE_TOLERANCE) for p in self.config.stop_phases)
-        blend = max(begin, self._time_of_phase(tl, target, begin))
+        blend = max(begin, tl.cadence.time_of_phase(target, begin))
         cadence = tl.cadence.target
         length = self.config.stop_steps * self.period / (2.0 * cadence)
         tl.weight.add(blend, 1.0, 0.0, length, np.array(self.config.standing))
@@ -551,7 +357,7 @@ class Session:
         return True, (f"stopping: into the standing posture from t = {blend:.3f} s (phase "
                       f"{target % 1.0:g}), standing at t = {blend + length:.3f} s")
 
-    def _estop(self, tl: _Timeline, t: float, reason: str) -> tuple[bool, str]:
+    def _estop(self, tl: Timeline, t: float, reason: str) -> tuple[bool, str]:
         mode = tl.mode_at(t)
         if mode == "standing" and tl.next_event(t) is None and tl.weight.value(t) == 0.0:
             tl.halted = True
@@ -566,7 +372,7 @@ class Session:
         return True, (f"{reason}: standing, the reference frozen at t = {t:.3f} s "
                       f"(hip {q[0]:.3f}, knee {q[1]:.3f} rad); a new start is needed")
 
-    def _set(self, tl: _Timeline, name: str, t: float, value: float) -> tuple[bool, str]:
+    def _set(self, tl: Timeline, name: str, t: float, value: float) -> tuple[bool, str]:
         channel = tl.factor(name)
         mode = tl.mode_at(t)
         upcoming = tl.next_event(t)
@@ -580,13 +386,13 @@ class Session:
         old = channel.target
         if value == old:
             return True, f"{name} is {value:g} already"
-        phase = self._phase(tl, t) if name == "cadence" else None
+        phase = tl.cadence.phase(t) if name == "cadence" else None
         if mode == "standing" and upcoming is None:
             channel.add(t, value, value, 0.0, phase)
             return True, f"{name} {old:g} -> {value:g} (standing: from the next start)"
         begin = max(t, channel.busy_until)
         if name == "cadence":
-            phase = self._phase(tl, begin)
+            phase = tl.cadence.phase(begin)
         channel.add(begin, old, value, self.config.change_time, phase)
         return True, (f"{name} {old:g} -> {value:g} from t = {begin:.3f} s to "
                       f"{begin + self.config.change_time:.3f} s")
@@ -602,7 +408,7 @@ class Session:
             return f"cannot {command}: '{upcoming[1]}' is due at t = {upcoming[0]:.3f} s"
         return f"cannot {command} while {mode}"
 
-    def _factor_span(self, tl: _Timeline, name: str, t: float, value: float
+    def _factor_span(self, tl: Timeline, name: str, t: float, value: float
                      ) -> tuple[tuple[float, float], tuple[float, float]]:
         spans = {}
         for key in ("rom", "step_height"):
@@ -629,52 +435,9 @@ class Session:
                                 f"{self.upper[j]:.3f}] rad (gait.limit_lower/limit_upper)")
         return ""
 
-    # ------------------------------------------------------------ the phase
-    def _phase(self, tl: _Timeline, t: float) -> float:
-        return float(self._phases(tl.cadence, np.array([t]))[0][0])
-
-    def _phases(self, channel: _Channel, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """phi, dphi/dt, d2phi/dt2 at the times t."""
-        c, c1, _, k, tau, u = channel.evaluate(t)
-        _, a, b, d, phi0 = channel.arrays()
-        a, b, d, phi0 = a[k], b[k], d[k], phi0[k]
-        integral = _smoothstep(u)[3]
-        travelled = np.where(d > 0.0, a * tau + (b - a) * (d * integral + np.maximum(tau - d, 0.0)),
-                             b * tau)
-        return phi0 + travelled / self.period, c / self.period, c1 / self.period
-
-    def _time_of_phase(self, tl: _Timeline, target: float, t_from: float) -> float:
-        """The first time >= t_from at which the phase reaches ``target`` (the phase only grows
-        between starts)."""
-        channel = tl.cadence
-        k = channel.index(t_from)
-        while True:
-            start = max(t_from, channel.t0[k])
-            end = channel.t0[k + 1] if k + 1 < len(channel.t0) else math.inf
-            ramp_end = channel.t0[k] + channel.d[k]
-            phase_end = self._phase(tl, min(end, ramp_end)) if math.isfinite(min(end, ramp_end)) else math.inf
-            if channel.d[k] > 0.0 and start < ramp_end and target <= phase_end:
-                lo, hi = start, min(end, ramp_end)
-                for _ in range(_BISECTIONS):
-                    mid = 0.5 * (lo + hi)
-                    if mid in (lo, hi):
-                        break
-                    if self._phase(tl, mid) < target:
-                        lo = mid
-                    else:
-                        hi = mid
-                return hi
-            base = max(start, ramp_end) if channel.d[k] > 0.0 else start
-            phase_base = self._phase(tl, base)
-            rate = channel.b[k] / self.period
-            when = base + max(target - phase_base, 0.0) / rate
-            if when <= end:
-                return when
-            k += 1
-
     # ------------------------------------------------------------ the reference
-    def _evaluate(self, tl: _Timeline, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        phi, phi1, phi2 = self._phases(tl.cadence, t)
+    def _evaluate(self, tl: Timeline, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        phi, phi1, phi2 = tl.cadence.phases(t)
         r, r1, r2 = tl.rom.evaluate(t)[:3]
         h, h1, h2 = tl.step_height.evaluate(t)[:3]
         w, w1, w2, k = tl.weight.evaluate(t)[:4]
@@ -709,5 +472,4 @@ class Session:
         return RefSample(t, q[0], dq[0], ddq[0], q[1], dq[1])
 
 
-__all__ = ["COMMANDS", "Decision", "FACTORS", "MODES", "ScriptItem", "Session", "SessionConfig",
-           "Transition", "parse_script"]
+__all__ = ["COMMANDS", "Decision", "MODES", "Session", "SessionConfig", "Transition"]

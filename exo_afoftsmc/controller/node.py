@@ -48,7 +48,7 @@ from exo_afoftsmc.control.delay import DelayEstimator
 from exo_afoftsmc.base.errors import ExoError, InputError, ParameterError
 from exo_afoftsmc.base.param_spec import resolve
 from exo_afoftsmc.base.realtime import REALTIME_PARAMS, apply as apply_realtime, realtime_config
-from exo_reference.trajectory import TrajectorySampler
+from exo_afoftsmc.controller.reference_input import ReferenceInput
 
 NODE_PARAMS = CONTROLLER_NODE_PARAMS
 #: what cannot change while running (the law's structure); gains and limits can.
@@ -62,70 +62,6 @@ _CORE = tuple(s.name for s in CONTROLLER_PARAMS)
 _FINAL_SENDS = 3
 _FINAL_ACK_S = 0.1
 _SUCCESS, _FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
-
-
-class _Reference:
-    """The received trajectory placed on the states' time axis.
-
-    ``origin_ns`` is the start in the states' time base; the sampler holds times relative to
-    it (float seconds stay exact with epoch stamps). A trajectory stamped 0 waits for the
-    first state to be placed (``pending``) and is kept whole so that a time reset can place
-    it again."""
-
-    def __init__(self, dt: float) -> None:
-        self.dt = dt
-        self.sampler: TrajectorySampler | None = None
-        self.origin_ns = 0
-        self.pending: tuple[np.ndarray, ...] | None = None
-        self.on_receipt: tuple[np.ndarray, ...] | None = None
-
-    @property
-    def ready(self) -> bool:
-        return self.sampler is not None or self.pending is not None
-
-    def take(self, start_ns: int, points: tuple[np.ndarray, ...], now_ns: int | None) -> bool:
-        """Take a trajectory; True if it replaces the current one (not a continuation)."""
-        if start_ns == 0:
-            self.on_receipt = points
-            if now_ns is None:
-                self.pending = points
-                return self.sampler is not None
-            start_ns = now_ns
-        else:
-            self.on_receipt = None
-        return self._place(start_ns, points)
-
-    def _place(self, start_ns: int, points: tuple[np.ndarray, ...]) -> bool:
-        """Point times are taken in whole nanoseconds from the origin, as state times are: a
-        point has the same time in every window that carries it, and a state on a point's
-        time samples that point exactly."""
-        times, q, dq, ddq = points
-        self.pending = None
-        times_ns = np.rint(times * 1e9).astype(np.int64)
-        if self.sampler is not None:
-            rel = (times_ns + (start_ns - self.origin_ns)) * 1e-9
-            if rel[0] > self.sampler.start:
-                self.sampler.extend(rel, q, dq, ddq)
-                return False
-        self.sampler = TrajectorySampler(times_ns * 1e-9, q, dq, ddq, self.dt)
-        self.origin_ns = start_ns
-        return True
-
-    def place_pending(self, now_ns: int) -> bool:
-        return self._place(now_ns, self.pending) if self.pending is not None else False
-
-    def restart(self, now_ns: int) -> None:
-        """After a time reset: a trajectory that started on receipt starts again now."""
-        if self.on_receipt is not None:
-            self.sampler = None
-            self._place(now_ns, self.on_receipt)
-
-    def sample(self, stamp_ns: int):
-        return self.sampler.sample((stamp_ns - self.origin_ns) * 1e-9)
-
-    def forget_before(self, stamp_ns: int) -> None:
-        if self.sampler is not None:
-            self.sampler.discard_before((stamp_ns - self.origin_ns) * 1e-9 - 1.0)
 
 
 class ControllerNode(LifecycleNode):
@@ -146,7 +82,7 @@ class ControllerNode(LifecycleNode):
         self.stale = False
         self.fault: str | None = None
         self.reference_lost = False
-        self.reference = _Reference(self.dt)
+        self.reference = ReferenceInput(self.dt)
         self.pending = None
         self.last_stamp = -1
         self.last_x = np.zeros(4)
@@ -254,7 +190,7 @@ class ControllerNode(LifecycleNode):
                 if destroy(entity):
                     break
         self._entities, self.state_sub, self.configured, self.listening = [], None, False, False
-        self.reference = _Reference(self.dt)
+        self.reference = ReferenceInput(self.dt)
         self.last_stamp, self.last_command = -1, None
 
     # ------------------------------------------------------------ inputs

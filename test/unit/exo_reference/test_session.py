@@ -1,5 +1,5 @@
 """Unit tests of exo_reference.session: modes and legal transitions, C2 continuity at every
-transition and change, the integrated phase, scripts, e-stop, determinism.
+transition and change, the integrated phase, scripted sessions, e-stop, determinism.
 
 Expected values come from an independent construction in this file (the quintic smoothstep and
 a numerically integrated phase) or from exo_reference.gait, never from the session itself."""
@@ -12,7 +12,7 @@ import pytest
 
 from exo_afoftsmc.base.errors import ParameterError
 from exo_reference.gait import GaitConfig, GaitReference
-from exo_reference.session import Session, SessionConfig, parse_script
+from exo_reference.session import Session, SessionConfig
 
 T0 = 1.2289            # builtin period of the gait data [s]
 DT = 0.001
@@ -45,22 +45,7 @@ def modes(session):
     return [(tr.mode, tr.reason) for tr in session.transitions]
 
 
-# ------------------------------------------------------------------ scripts and config
-
-def test_script_items_are_parsed():
-    items = parse_script("stand 1.5;\nwalk 6 cadence=1.2 rom=0.9 ; stop;")
-    assert [(i.action, i.amount, i.settings) for i in items] == [
-        ("stand", 1.5, ()), ("walk", 6.0, (("cadence", 1.2), ("rom", 0.9))), ("stop", 0.0, ())]
-    assert parse_script("") == ()
-
-
-@pytest.mark.parametrize("bad", ["run 3", "walk", "stand -1", "walk 2 speed=3", "stop cadence=1",
-                                 "walk 2 cadence=0", "walk x", "stand nan"])
-def test_bad_script_items_are_refused_with_the_item(bad):
-    with pytest.raises(ParameterError, match="session.script") as info:
-        SessionConfig(script=bad)
-    assert bad.split(";")[0].strip() in repr(info.value.value)
-
+# ------------------------------------------------------------------ config
 
 @pytest.mark.parametrize("kwargs, name", [
     (dict(stop_phases=(1.0,)), "session.stop_phases"), (dict(stop_phases=()), "session.stop_phases"),
