@@ -6,7 +6,7 @@ paced rate; lost = sent − in the bag. Baseline: the same serialized messages w
 to an MCAP bag by rosbags' ``Writer`` (no middleware), and by our ``BagWriter`` alone, both with
 the same chunk compression (zstd, and none).
 
-Analyzer: ``analysis.load_run`` on a recorded run bag (every topic decoded, aligned per step),
+Analyzer: ``analysis.run.load_run`` on a recorded run bag (every topic decoded, aligned per step),
 against a raw read of the same bag (every message's bytes, no decoding) with our reader and
 with rosbags' ``Reader``.
 """
@@ -171,12 +171,12 @@ def analyzer(bag: Path, repeats: int = 3) -> dict:
         return n
 
     def load():
-        from exo_afoftsmc.analysis.runs import load_run
+        from exo_afoftsmc.analysis.run import load_run
         return load_run(bag)
 
     for name, fn in (("raw read, bag_io.read_raw", ours_raw),
                      ("raw read, rosbags Reader", rosbags_raw),
-                     ("analysis.load_run (decode + align per step)", load)):
+                     ("analysis.run.load_run (decode + align per step)", load)):
         best = float("inf")
         try:
             for _ in range(repeats):

@@ -748,7 +748,7 @@ class Bench:
                 rows.append([name, f"{v['s']:.3f}", fmt(v["msgs_per_s"], 0),
                              fmt(ratio(v["s"], raw), 2) if raw else "–"])
         s.table(["reader", "s", "msgs/s", "time / raw read (bag_io)"], rows)
-        lr = t.get("analysis.load_run (decode + align per step)", {})
+        lr = t.get("analysis.run.load_run (decode + align per step)", {})
         if "msgs_per_s" in lr:
             s.target("analyzer msgs/s (vs raw read)", f"{fmt(lr['msgs_per_s'], 0)} msgs/s = "
                      f"{fmt(ratio(lr['s'], raw), 2)}× the raw read time", None)

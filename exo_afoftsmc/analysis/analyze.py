@@ -22,9 +22,11 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from exo_afoftsmc.analysis import runs as analysis
-from exo_afoftsmc.base.errors import ExoError
+from exo_afoftsmc.analysis.figures import write_figures
+from exo_afoftsmc.analysis.modes import mode_metrics
 from exo_afoftsmc.analysis.report import ModeMetrics, write_report
+from exo_afoftsmc.analysis.run import Run, load_run, run_labels, run_metrics
+from exo_afoftsmc.base.errors import ExoError
 
 PROG = "exo_analyze"
 EXIT_BAD_INPUT = 2
@@ -79,12 +81,12 @@ def run(argv: Sequence[str] | None = None) -> int:
     """Does the work; returns the exit status."""
     args = parse_args(argv)
     try:
-        runs = [analysis.load_run(bag, joints=args.joints) for bag in args.bags]
-        metrics = [analysis.run_metrics(r, args.error_band, args.sliding_band) for r in runs]
-        by_mode = [analysis.mode_metrics(r, args.error_band, args.sliding_band) if r.modes
+        runs = [load_run(bag, joints=args.joints) for bag in args.bags]
+        metrics = [run_metrics(r, args.error_band, args.sliding_band) for r in runs]
+        by_mode = [mode_metrics(r, args.error_band, args.sliding_band) if r.modes
                    else None for r in runs]
         out = args.output if args.output is not None else default_output(args.bags[0])
-        figures = [] if args.no_figures else analysis.write_figures(runs, out)
+        figures = [] if args.no_figures else write_figures(runs, out)
         paths = write_report(runs, metrics, out, args.title, figures=figures,
                              error_band=args.error_band, sliding_band=args.sliding_band,
                              by_mode=by_mode)
@@ -106,9 +108,9 @@ def run(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def _summary(runs: Sequence[analysis.Run], metrics: Sequence[Sequence],
+def _summary(runs: Sequence[Run], metrics: Sequence[Sequence],
              by_mode: Sequence[ModeMetrics | None]) -> None:
-    for label, run, joint_metrics, modes in zip(analysis.run_labels(runs), runs, metrics,
+    for label, run, joint_metrics, modes in zip(run_labels(runs), runs, metrics,
                                                 by_mode):
         parts = ", ".join(f"{joint} RMSE {m.rmse:.4g} MAE {m.mae:.4g} MTE {m.mte:.4g} rad"
                           for joint, m in zip(run.joints, joint_metrics))

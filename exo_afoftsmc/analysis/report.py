@@ -15,7 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
 
-from exo_afoftsmc.analysis.runs import Run, mode_intervals, mode_metrics, run_labels
+from exo_afoftsmc.analysis.modes import mode_intervals, mode_metrics
+from exo_afoftsmc.analysis.run import Run, run_labels
 from exo_afoftsmc.base.errors import InputError
 from exo_afoftsmc.control.metrics import PAPER_TABLE1, PAPER_TABLE1_FLAGS, JointMetrics
 
@@ -23,7 +24,8 @@ __all__ = ["CSV_COLUMNS", "MODE_CSV_COLUMNS", "REPORT_FILE", "CSV_FILE", "MODES_
            "ModeMetrics", "paper_joint_index", "render_report", "write_metrics_csv",
            "write_mode_metrics_csv", "write_report"]
 
-#: Per mode, the metrics per joint of that mode's steps (as :func:`analysis.mode_metrics` gives).
+#: Per mode, the metrics per joint of that mode's steps (as
+#: :func:`exo_afoftsmc.analysis.modes.mode_metrics` gives).
 ModeMetrics = Mapping[str, Sequence[JointMetrics]]
 
 REPORT_FILE = "report.md"
@@ -330,10 +332,10 @@ def write_report(runs: Sequence[Run], metrics: Sequence[Sequence[JointMetrics]],
     ``metrics_by_mode.csv`` when some run has modes.
 
     ``metrics[i]`` are the per-joint metrics of ``runs[i]`` (from
-    :func:`exo_afoftsmc.analysis.runs.run_metrics`); ``figures`` the PNG files to link; the bands are
-    those the metrics were computed with. ``by_mode[i]`` the per-mode metrics of ``runs[i]``
-    (from :func:`exo_afoftsmc.analysis.runs.mode_metrics`, None for a run without modes; computed
-    with the bands when not given). Returns ``{"report": path, "csv": path}``, plus
+    :func:`exo_afoftsmc.analysis.run.run_metrics`); ``figures`` the PNG files to link; the bands
+    are those the metrics were computed with. ``by_mode[i]`` the per-mode metrics of ``runs[i]``
+    (from :func:`exo_afoftsmc.analysis.modes.mode_metrics`, None for a run without modes;
+    computed with the bands when not given). Returns ``{"report": path, "csv": path}``, plus
     ``"modes_csv": path`` when that file was written.
     """
     _check(runs, metrics)

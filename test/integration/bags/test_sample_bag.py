@@ -10,7 +10,7 @@ import pytest
 from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader
 
-from exo_afoftsmc.analysis.runs import load_run, run_metrics
+from exo_afoftsmc.analysis.run import load_run, run_metrics
 from exo_afoftsmc.studies.scenario import load_scenario
 
 SAMPLE = Path(__file__).resolve().parents[3] / "bags" / "sample"
