@@ -8,6 +8,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from exo_afoftsmc.analysis.figures import agg_figure
 from exo_afoftsmc.base.config_files import PAPER_CASES as CASES
 from exo_afoftsmc.studies.monte_carlo.stats import column
 from exo_afoftsmc.studies.monte_carlo.study import CONTROLLERS, JOINTS
@@ -16,13 +17,8 @@ from exo_afoftsmc.studies.monte_carlo.tables import METRIC_LABELS, REPORT_METRIC
 
 
 def _agg_figure(rows: int, cols: int, size: tuple[float, float]) -> tuple[Any, np.ndarray]:
-    """A figure on its own Agg canvas, with a rows x cols grid of axes: no pyplot, so the
-    caller's matplotlib backend and figure list are left alone."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size)
-    FigureCanvasAgg(fig)
+    """An :func:`~exo_afoftsmc.analysis.figures.agg_figure` with a rows x cols grid of axes."""
+    fig = agg_figure(size)
     return fig, fig.subplots(rows, cols, squeeze=False)
 
 
