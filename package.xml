@@ -25,10 +25,10 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <!--
     The bag libraries are pip packages; rosdistro's rosdep/python.yaml has pip keys for them:
-    python3-rosbags-pip (rosbags) and mcap-ros2-support, which installs `mcap` (what bag_io.py
-    imports) as its dependency. bag_io.py also imports `zstandard`: rosdep has no key for that
-    Python module, and it comes with mcap. setup.py's install_requires lists all of them for pip
-    installs.
+    python3-rosbags-pip (rosbags) and mcap-ros2-support, which installs `mcap` (what
+    exo_afoftsmc/bags/reader.py and repair.py import) as its dependency. reader.py also imports
+    `zstandard`: rosdep has no key for that Python module, and it comes with mcap. setup.py's
+    install_requires lists all of them for pip installs.
   -->
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>mcap-ros2-support</exec_depend>

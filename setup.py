@@ -94,7 +94,7 @@ setup(
         (f'lib/{PACKAGE_NAME}', [f'scripts/{name}' for name in CONSOLE_SCRIPTS]),
     ],
     # Every distribution the code imports (test_packaging.py checks the imports against this
-    # list and package.xml); zstandard is imported by bag_io.py directly. Bags of older writers
+    # list and package.xml); zstandard is imported by bags/reader.py directly. Bags of older writers
     # with lz4 chunks read through rosbags and mcap, with the lz4 that rosbags requires.
     install_requires=[
         'numpy',

@@ -73,7 +73,7 @@ WRITERS = ("rosbags Writer (zstd)", "BagWriter (zstd, as exo_record)",
 def _rosbags_write(path: Path, data: list[bytes], compression: str) -> None:
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
-    from exo_afoftsmc.bags.bag_io import typestore
+    from exo_afoftsmc.bags.message_types import typestore
     writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
     if compression == "zstd":
         writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
@@ -85,7 +85,7 @@ def _rosbags_write(path: Path, data: list[bytes], compression: str) -> None:
 
 
 def _bagwriter_write(path: Path, data: list[bytes], compression: str) -> None:
-    from exo_afoftsmc.bags.bag_io import BagWriter
+    from exo_afoftsmc.bags.writer import BagWriter
     with BagWriter(path, compression=compression) as bw:
         bw.add_topic(TOPIC, MSGTYPE)
         write = bw.write
@@ -97,7 +97,7 @@ def raw_writes(count: int, repeats: int = 3) -> dict:
     """msgs/s writing ``count`` serialized internals messages, no middleware: rosbags' plain
     Writer and our BagWriter (on it: flush per chunk, lock, checks), each with zstd chunks and
     with none. Best of ``repeats``; the writers alternate within each repeat."""
-    from exo_afoftsmc.bags.bag_io import typestore
+    from exo_afoftsmc.bags.message_types import typestore
     typestore()
     data = _payloads(count)
     fns = (_rosbags_write, _bagwriter_write) * 2
@@ -114,11 +114,11 @@ def raw_writes(count: int, repeats: int = 3) -> dict:
 
 def raw_reads(count: int, repeats: int = 3) -> dict:
     """Seconds reading back a zstd bag of ``count`` internals messages (written by BagWriter):
-    bag_io.read_raw, rosbags' Reader, and bag_io.read_raw on the same file cut short by one
+    reader.read_raw, rosbags' Reader, and reader.read_raw on the same file cut short by one
     byte (mcap's stream reader). Best of ``repeats``."""
     from rosbags.rosbag2 import Reader
 
-    from exo_afoftsmc.bags import bag_io
+    from exo_afoftsmc.bags.reader import read_raw
     out: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / "bag"
@@ -132,11 +132,11 @@ def raw_reads(count: int, repeats: int = 3) -> dict:
             with Reader(bag) as reader:
                 return sum(1 for _ in reader.messages())
 
-        for name, fn in (("bag_io.read_raw (complete: rosbags Reader)",
-                          lambda: sum(1 for _ in bag_io.read_raw(bag))),
+        for name, fn in (("reader.read_raw (complete: rosbags Reader)",
+                          lambda: sum(1 for _ in read_raw(bag))),
                          ("rosbags Reader", rosbags_raw),
-                         ("bag_io.read_raw (cut short: mcap StreamReader)",
-                          lambda: sum(1 for _ in bag_io.read_raw(cut)))):
+                         ("reader.read_raw (cut short: mcap StreamReader)",
+                          lambda: sum(1 for _ in read_raw(cut)))):
             best, n = float("inf"), 0
             for _ in range(repeats):
                 t0 = time.perf_counter()
@@ -150,8 +150,8 @@ def analyzer(bag: Path, repeats: int = 3) -> dict:
     """Seconds and msgs/s: load_run vs raw reads of the same bag (best of ``repeats``)."""
     from rosbags.rosbag2 import Reader
 
-    from exo_afoftsmc.bags import bag_io
-    info = bag_io.bag_info(bag)
+    from exo_afoftsmc.bags.reader import bag_info, read_raw
+    info = bag_info(bag)
     total = int(info.get("message_count")
                 or sum(t.get("count", 0) for t in dict(info.get("topics") or {}).values()))
     out: dict = {"messages": total}
@@ -159,7 +159,7 @@ def analyzer(bag: Path, repeats: int = 3) -> dict:
 
     def ours_raw():
         n = 0
-        for _ in bag_io.read_raw(bag):
+        for _ in read_raw(bag):
             n += 1
         return n
 
@@ -174,7 +174,7 @@ def analyzer(bag: Path, repeats: int = 3) -> dict:
         from exo_afoftsmc.analysis.runs import load_run
         return load_run(bag)
 
-    for name, fn in (("raw read, bag_io.read_raw", ours_raw),
+    for name, fn in (("raw read, reader.read_raw", ours_raw),
                      ("raw read, rosbags Reader", rosbags_raw),
                      ("analysis.load_run (decode + align per step)", load)):
         best = float("inf")

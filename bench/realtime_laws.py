@@ -33,7 +33,7 @@ _RMSE = re.compile(r"(\w+): \d+ steps, hip_flexion_r RMSE ([0-9.e-]+) .*knee_fle
 def applied_delays(bag: Path) -> np.ndarray:
     """Per state with a known command: the periods between the state a command answered and
     the period it first acted in (1 = the one-sample delay, the least there is)."""
-    from exo_afoftsmc.bags.bag_io import read_messages
+    from exo_afoftsmc.bags.reader import read_messages
 
     answers: dict[tuple, int] = {}
     states: list[tuple[int, tuple]] = []

@@ -699,7 +699,7 @@ class Bench:
         self.close(s)
 
     def bags(self) -> None:
-        s = self.section("bags", "Bag writer and reader (bag_io on rosbags) vs plain rosbags")
+        s = self.section("bags", "Bag writer and reader (exo_afoftsmc.bags on rosbags) vs plain rosbags")
         count = 20000 if self.quick else 50000
         repeats = 2 if self.quick else 3
         w = bags.raw_writes(count, repeats=repeats)
@@ -736,7 +736,7 @@ class Bench:
             bag = Path(res["bag"])
         r = bags.analyzer(bag, repeats=2 if self.quick else 3)
         t = r["timings"]
-        raw = t.get("raw read, bag_io.read_raw", {}).get("s")
+        raw = t.get("raw read, reader.read_raw", {}).get("s")
         s.text(f"One recorded lockstep run bag ({r['messages']} messages, every topic of the "
                "loop), read whole (best of a few reads).")
         s.text()
@@ -747,7 +747,7 @@ class Bench:
             else:
                 rows.append([name, f"{v['s']:.3f}", fmt(v["msgs_per_s"], 0),
                              fmt(ratio(v["s"], raw), 2) if raw else "–"])
-        s.table(["reader", "s", "msgs/s", "time / raw read (bag_io)"], rows)
+        s.table(["reader", "s", "msgs/s", "time / raw read (reader)"], rows)
         lr = t.get("analysis.load_run (decode + align per step)", {})
         if "msgs_per_s" in lr:
             s.target("analyzer msgs/s (vs raw read)", f"{fmt(lr['msgs_per_s'], 0)} msgs/s = "

@@ -30,7 +30,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 import yaml
 
-from exo_afoftsmc.bags import bag_io
+from exo_afoftsmc.bags import reader as bag_io
 from exo_afoftsmc.base.errors import BagError, ExoError, InputError
 from exo_afoftsmc.control.metrics import (JointMetrics, band_fraction, joint_metrics, mae, mte, rmse,
                                    settle_time)

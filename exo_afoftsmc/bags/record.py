@@ -6,7 +6,7 @@ Usage::
     exo_record --repair BAG
 
 Messages are never deserialised: each callback gets the serialized bytes (``raw=True``) and
-hands them to :class:`~exo_afoftsmc.bags.bag_io.BagWriter`, stamped with the node clock (simulated
+hands them to :class:`~exo_afoftsmc.bags.writer.BagWriter`, stamped with the node clock (simulated
 time under ``-p use_sim_time:=true``). Subscriptions are reliable and keep-all, so a 1 kHz
 lockstep loop loses nothing. SIGINT, SIGTERM and the ``~/stop`` service
 (std_srvs/Trigger) all close the bag cleanly and exit 0 (``~/status`` answers the per-topic
@@ -35,10 +35,9 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 from std_srvs.srv import Trigger
 
-from exo_afoftsmc.bags.bag_io import (
-    COMPRESSIONS, DEFAULT_CHUNK_SIZE, MAX_CHUNK_SIZE, BagWriter, known_type, normalize_msgtype,
-    repair_bag,
-)
+from exo_afoftsmc.bags.message_types import known_type, normalize_msgtype
+from exo_afoftsmc.bags.repair import repair_bag
+from exo_afoftsmc.bags.writer import COMPRESSIONS, DEFAULT_CHUNK_SIZE, MAX_CHUNK_SIZE, BagWriter
 from exo_afoftsmc.base.errors import BagError
 from exo_afoftsmc.ros.ros_io import StopRequest
 
@@ -117,7 +116,7 @@ def _policy_name(policy: Any) -> str:
 
 
 def offered_qos(profile: QoSProfile) -> dict[str, Any]:
-    """A publisher's QoS as the mapping :func:`exo_afoftsmc.bags.bag_io.qos_profile` takes."""
+    """A publisher's QoS as the mapping :func:`exo_afoftsmc.bags.qos.qos_profile` takes."""
     return {
         "history": _policy_name(profile.history),
         "depth": int(profile.depth),

@@ -242,7 +242,7 @@ def call_spinning(node, spin_until, srv_type, name: str, request):
 
 def read_bag(path: str | Path) -> dict[str, list[object]]:
     """Messages of a bag per topic, as ``(BagMessage, message object)`` pairs."""
-    from exo_afoftsmc.bags.bag_io import read_messages
+    from exo_afoftsmc.bags.reader import read_messages
 
     by_topic: dict[str, list[object]] = {}
     for message, decoded in read_messages(path):

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from exo_afoftsmc.bags import bag_io
+from exo_afoftsmc.bags.message_types import serialize, typestore
+from exo_afoftsmc.bags.writer import BagWriter
 
 JOINTS = ("hip_flexion_r", "knee_flexion_r")
 JS = "sensor_msgs/msg/JointState"
@@ -28,18 +29,18 @@ def analyze(*args: str | Path, cwd: Path) -> subprocess.CompletedProcess:
 
 
 def _state(stamp_ns: int, names, position=(), velocity=(), effort=()) -> bytes:
-    t = bag_io.typestore().types
+    t = typestore().types
     msg = t[JS](header=t["std_msgs/msg/Header"](
         stamp=t["builtin_interfaces/msg/Time"](sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9),
         frame_id=""), name=list(names), position=np.array(position, float),
         velocity=np.array(velocity, float), effort=np.array(effort, float))
-    return bag_io.serialize(msg, JS)
+    return serialize(msg, JS)
 
 
 def make_bag(path: Path, steps: int, error: float, with_commands: bool = True) -> Path:
     """States on a sine, internals with q_d = q + error and P, commands u = 2 sin."""
     labels = [f"{g}/{j}" for g in ("q_d", "dq_d", "s", "P") for j in JOINTS]
-    with bag_io.BagWriter(path, custom_data={"case": "nominal", "controller": "afoftsmc"}) as w:
+    with BagWriter(path, custom_data={"case": "nominal", "controller": "afoftsmc"}) as w:
         w.add_topic("/joint_states", JS)
         w.add_topic("/exo_controller/internals", JS)
         if with_commands:

@@ -17,9 +17,10 @@ from pathlib import Path
 
 import pytest
 import yaml
+from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader as RosbagsReader
 
-from exo_afoftsmc.bags import bag_io
+from exo_afoftsmc.bags.reader import bag_info, read_raw
 from helpers import (
     Crosstalk, call_service, domain_id_for, python_main, read_bag, read_log, ros_env, running,
     stop, test_node, unique_token, wait_for_line, wait_for_subscriber, wait_until,
@@ -38,6 +39,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 pytestmark = pytest.mark.flaky(reruns=2, only_rerun=["Crosstalk"])
 
 RECORDER = "exo_afoftsmc.bags.record"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 ACK_TIMEOUT_S = 120.0
 RELIABLE_DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                            reliability=ReliabilityPolicy.RELIABLE,
@@ -152,6 +154,13 @@ def test_sigint_closes_a_complete_bag_with_every_message(run):
     assert topics["/joint_states"]["topic_metadata"]["type_description_hash"].startswith(
         "RIHS01_")
     assert "/joint_states: 2000" in read_log(run.log)
+    # exo_record's default: zstd chunks inside a plain MCAP file, ros2msg schemas
+    data = (bag / "run_sigint.mcap").read_bytes()
+    assert data[:8] == data[-8:] == MCAP_MAGIC
+    with open(bag / "run_sigint.mcap", "rb") as handle:
+        summary = make_reader(handle).get_summary()
+    assert summary.chunk_indexes and {c.compression for c in summary.chunk_indexes} == {"zstd"}
+    assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
 
 
 def test_sigterm_closes_the_bag_cleanly(run):
@@ -164,7 +173,7 @@ def test_sigterm_closes_the_bag_cleanly(run):
             assert stop(proc, signal.SIGTERM) == 0
 
     assert run.positions(bag) == [float(i) for i in range(500)]
-    info = bag_io.bag_info(bag)
+    info = bag_info(bag)
     assert info["complete"] and info["has_metadata_yaml"]
     assert info["compression"] == ""
     assert info["topics"]["/joint_states"]["count"] == 500
@@ -180,7 +189,7 @@ def test_stop_service_closes_the_bag(run):
             assert call_service(node, Trigger, f"/{run.recorder}/stop").success
             assert proc.wait(timeout=120) == 0
     assert run.positions(bag) == [float(i) for i in range(100)]
-    assert bag_io.bag_info(bag)["complete"]
+    assert bag_info(bag)["complete"]
 
 
 def test_sigkill_then_repair_recovers_up_to_the_last_chunk(run):
@@ -195,7 +204,7 @@ def test_sigkill_then_repair_recovers_up_to_the_last_chunk(run):
             assert proc.wait(timeout=60) == -signal.SIGKILL
 
     assert not (bag / "metadata.yaml").exists()
-    before = [m.data for m in bag_io.read_raw(bag, ["/joint_states"])]
+    before = [m.data for m in read_raw(bag, ["/joint_states"])]
     smallest = 9 + 22 + min(len(serialize_message(run.joint_state(i))) for i in range(3000))
     repair = subprocess.run(python_main(RECORDER, "--repair", str(bag)), env=run.env,
                             capture_output=True, text=True, timeout=300)
@@ -210,6 +219,8 @@ def test_sigkill_then_repair_recovers_up_to_the_last_chunk(run):
     assert counts["/joint_states"] == len(before)
     assert (bag / "run_kill.mcap.damaged").exists()
     assert bag_metadata(bag)["message_count"] == sum(counts.values())
+    info = bag_info(bag)
+    assert info["complete"] and info["compression"] == "zstd"
 
 
 def test_topic_outside_the_table_gets_its_type_from_the_graph(run):
@@ -226,7 +237,7 @@ def test_topic_outside_the_table_gets_its_type_from_the_graph(run):
     notes = run.ours(bag, topic, lambda msg: msg.data.startswith("note "))
     assert [msg.data for _, msg in notes] == [f"note {i}" for i in range(50)]
     assert {m.msgtype for m, _ in notes} == {"std_msgs/msg/String"}
-    assert set(bag_io.bag_info(bag)["topics"]) == {topic, "/clock"}
+    assert set(bag_info(bag)["topics"]) == {topic, "/clock"}
 
 
 def test_sim_time_stamps_messages_with_the_clock(run):
@@ -245,7 +256,7 @@ def test_sim_time_stamps_messages_with_the_clock(run):
             assert stop(proc, signal.SIGINT) == 0
     run.ours(bag, "/clock", lambda msg: msg.clock.sec == 1234 and msg.clock.nanosec == 0)
     assert run.positions(bag) == [float(i) for i in range(100)]
-    stamps = {m.t_ns for m in bag_io.read_raw(bag, ["/joint_states"])}
+    stamps = {m.t_ns for m in read_raw(bag, ["/joint_states"])}
     assert stamps == {1234 * 10**9}
 
 

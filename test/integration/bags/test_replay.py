@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from exo_afoftsmc.bags.bag_io import bag_info, read_messages, read_raw
+from exo_afoftsmc.bags.reader import bag_info, read_messages, read_raw
 from helpers import (REPO_ROOT, domain_id_for, read_log, ros_env, spawn, stop, test_node,
                      wait_until)
 

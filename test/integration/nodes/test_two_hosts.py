@@ -44,7 +44,7 @@ from typing import Iterator
 import numpy as np
 import pytest
 
-from exo_afoftsmc.bags.bag_io import read_raw
+from exo_afoftsmc.bags.reader import read_raw
 from exo_afoftsmc.base.config_files import case_file, config_dir
 from exo_afoftsmc.studies.scenario import load_scenario
 from helpers import (by_name, domain_id_for, read_bag, read_log, ros_env, spawn, stamps, stop,

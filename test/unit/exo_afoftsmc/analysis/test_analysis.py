@@ -16,7 +16,8 @@ import yaml
 
 from exo_afoftsmc.analysis import runs as analysis
 
-from exo_afoftsmc.bags import bag_io
+from exo_afoftsmc.bags.message_types import serialize, typestore
+from exo_afoftsmc.bags.writer import BagWriter
 from exo_afoftsmc.base.errors import BagError
 from exo_afoftsmc.control.metrics import JointMetrics
 from exo_afoftsmc.analysis.report import CSV_COLUMNS, write_report
@@ -34,7 +35,7 @@ CSMC_GROUPS = ("e1", "e2", "s", "u_eq", "u_sw", "u")
 
 
 def _t():
-    return bag_io.typestore().types
+    return typestore().types
 
 
 def _time(ns: int):
@@ -47,14 +48,14 @@ def joint_state(stamp_ns: int, names: Sequence[str], position=(), velocity=(), e
     msg = t[JS](header=t["std_msgs/msg/Header"](stamp=_time(stamp_ns), frame_id=frame_id),
                 name=list(names), position=np.asarray(position, dtype=float),
                 velocity=np.asarray(velocity, dtype=float), effort=np.asarray(effort, dtype=float))
-    return bag_io.serialize(msg, JS)
+    return serialize(msg, JS)
 
 
 def float_array(values) -> bytes:
     t = _t()
     msg = t[F64](layout=t["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0),
                  data=np.asarray(values, dtype=float))
-    return bag_io.serialize(msg, F64)
+    return serialize(msg, F64)
 
 
 def diagnostics(stamp_ns: int, controller: str) -> bytes:
@@ -68,7 +69,7 @@ def diagnostics(stamp_ns: int, controller: str) -> bytes:
         values=[kv(key="controller_type", value="bogus")])
     msg = t[DIAG](header=t["std_msgs/msg/Header"](stamp=_time(stamp_ns), frame_id=""),
                   status=[other, status])
-    return bag_io.serialize(msg, DIAG)
+    return serialize(msg, DIAG)
 
 
 def trajectory(names: Sequence[str], times: np.ndarray, q: np.ndarray, dq: np.ndarray,
@@ -83,7 +84,7 @@ def trajectory(names: Sequence[str], times: np.ndarray, q: np.ndarray, dq: np.nd
             accelerations=ddq[k].astype(float), effort=np.empty(0), time_from_start=dur))
     msg = t[TRAJ](header=t["std_msgs/msg/Header"](stamp=_time(0), frame_id=""),
                   joint_names=list(names), points=points)
-    return bag_io.serialize(msg, TRAJ)
+    return serialize(msg, TRAJ)
 
 
 class Scenario:
@@ -130,7 +131,7 @@ def write_run_bag(path: Path, sc: Scenario, *, controller: str = "afoftsmc",
     labels = [f"{g}/{j}" for g in groups for j in internals_names]
     perm_state = [J.index(j) for j in state_names]
     perm_int = [J.index(j) for j in internals_names]
-    with bag_io.BagWriter(path, custom_data=custom_data) as w:
+    with BagWriter(path, custom_data=custom_data) as w:
         w.add_topic(analysis.STATE_TOPIC, JS)
         if command in ("joint_state", "both"):
             w.add_topic(analysis.COMMAND_TOPIC, JS)
@@ -152,7 +153,7 @@ def write_run_bag(path: Path, sc: Scenario, *, controller: str = "afoftsmc",
             while pending and pending[0][3] < ns:
                 topic, _, _, log_ns, data = pending.pop(0)
                 w.write(topic, log_ns, data)
-            w.write("/clock", ns, bag_io.serialize(_t()[CLOCK](clock=_time(ns)), CLOCK))
+            w.write("/clock", ns, serialize(_t()[CLOCK](clock=_time(ns)), CLOCK))
             if k in drop:
                 continue
             applied = sc.u[k - 1] if k > 0 else np.zeros(2)
@@ -380,7 +381,7 @@ def test_run_yaml_sidecar_overrides_custom_data(tmp_path, scenario):
 # --------------------------------------------------------------------------- errors
 
 def test_missing_joint_states_is_an_error(tmp_path):
-    with bag_io.BagWriter(tmp_path / "no_states") as w:
+    with BagWriter(tmp_path / "no_states") as w:
         w.add_topic(analysis.COMMAND_TOPIC, JS)
         w.write(analysis.COMMAND_TOPIC, 0, joint_state(0, J, effort=[1.0, 2.0]))
     with pytest.raises(BagError, match="/joint_states") as info:
@@ -389,7 +390,7 @@ def test_missing_joint_states_is_an_error(tmp_path):
 
 
 def test_missing_commands_is_an_error(tmp_path):
-    with bag_io.BagWriter(tmp_path / "no_cmd") as w:
+    with BagWriter(tmp_path / "no_cmd") as w:
         w.add_topic(analysis.STATE_TOPIC, JS)
         w.add_topic(analysis.COMMAND_TOPIC, JS)
         for k in range(3):
@@ -419,7 +420,7 @@ def test_joints_absent_from_states_is_an_error(plain_bag):
 
 
 def test_wrong_state_type_is_an_error(tmp_path):
-    with bag_io.BagWriter(tmp_path / "wrong_type") as w:
+    with BagWriter(tmp_path / "wrong_type") as w:
         w.add_topic(analysis.STATE_TOPIC, F64)
         w.write(analysis.STATE_TOPIC, 0, float_array([1.0]))
     with pytest.raises(BagError, match="expected sensor_msgs/msg/JointState"):
@@ -469,7 +470,7 @@ def _check_decoded(blocks, expected: Sequence) -> None:
 def test_decoder_equals_rosbags_on_random_joint_states():
     rng = np.random.default_rng(7)
     layouts = _random_layouts(rng, 40)
-    store = bag_io.typestore()
+    store = typestore()
     payloads, expected = [], []
     for _ in range(600):
         names, frame, lengths = layouts[int(rng.integers(len(layouts)))]
@@ -485,7 +486,7 @@ def test_decoder_equals_rosbags_on_random_joint_states():
 
 def test_decoder_ignores_padding_and_trailing_bytes():
     rng = np.random.default_rng(11)
-    store = bag_io.typestore()
+    store = typestore()
     payloads, expected = [], []
     for names, frame, lengths in _random_layouts(rng, 12):
         msg = _random_message(rng, names, frame, lengths)

@@ -19,7 +19,7 @@ from exo_afoftsmc.analysis import runs as analysis
 
 from exo_afoftsmc.analysis import analyze
 
-from exo_afoftsmc.bags import bag_io
+from exo_afoftsmc.bags.message_types import serialize
 from exo_afoftsmc.base.errors import BagError, InputError
 from exo_afoftsmc.analysis.report import CSV_COLUMNS, MODE_CSV_COLUMNS, write_report
 from test_analysis import (DIAG, DT, F64, J, T_NS, Scenario, _png_size, _t, _time,
@@ -67,7 +67,7 @@ def mode_message(stamp_ns: int, mode: str, previous: str = "", reason: str = "",
                         values=[kv(key="mode", value="bogus")])
     msg = t[DIAG](header=t["std_msgs/msg/Header"](stamp=_time(stamp_ns), frame_id=""),
                   status=[other, status] if other_first else [status])
-    return bag_io.serialize(msg, DIAG)
+    return serialize(msg, DIAG)
 
 
 def mode_extra(messages: Sequence[tuple[int, bytes]]) -> list[tuple[str, str, str, int, bytes]]:

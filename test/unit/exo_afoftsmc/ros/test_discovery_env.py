@@ -91,7 +91,7 @@ def test_cli_isolated_uses_a_private_domain_on_localhost(user_env, tmp_path):
 
 
 def test_controller_check_stays_on_this_host_whatever_the_user_set(user_env, tmp_path):
-    from exo_afoftsmc.bags import replay
+    from exo_afoftsmc.bags import controller_check
 
     user_env.setenv(RANGE, "SUBNET")
     seen = {}
@@ -105,9 +105,9 @@ def test_controller_check_stays_on_this_host_whatever_the_user_set(user_env, tmp
         def poll(self):
             return 0
 
-    user_env.setattr(replay.subprocess, "Popen", FakePopen)
-    setup = replay.ControllerSetup("csmc", Path("config/csmc.yaml"), [])
-    proc = replay.ControllerProcess(setup, 17)
+    user_env.setattr(controller_check.subprocess, "Popen", FakePopen)
+    setup = controller_check.ControllerSetup("csmc", Path("config/csmc.yaml"), [])
+    proc = controller_check.ControllerProcess(setup, 17)
     proc.stop()
     assert seen[RANGE] == "LOCALHOST" and seen["ROS_DOMAIN_ID"] == "17"
 
