@@ -48,7 +48,8 @@ SECTIONS = ("laws", "offline", "controller", "lockstep", "composed", "realtime",
 #: ``--before`` older than that would mix two versions.)
 HOT_PATH = ("exo_afoftsmc/control/sliding_mode.py", "exo_afoftsmc/control/fractional.py",
             "exo_afoftsmc/base/dynamics.py", "exo_reference/trajectory.py",
-            "exo_afoftsmc/controller/node.py", "exo_afoftsmc/ros/ros_io.py", "exo_afoftsmc/control/safety.py")
+            "exo_afoftsmc/controller/node.py", "exo_afoftsmc/controller/reference_input.py",
+            "exo_afoftsmc/ros/ros_io.py", "exo_afoftsmc/control/safety.py")
 PACKAGES = ("exo_afoftsmc", "exo_plant_sim", "exo_reference", "config")
 #: Middleware deliveries (one publish reaching one subscriber) per lockstep step, 4 processes.
 #: /joint_states to controller and recorder, the effort command to plant and recorder, the
@@ -748,7 +749,7 @@ class Bench:
                 rows.append([name, f"{v['s']:.3f}", fmt(v["msgs_per_s"], 0),
                              fmt(ratio(v["s"], raw), 2) if raw else "–"])
         s.table(["reader", "s", "msgs/s", "time / raw read (reader)"], rows)
-        lr = t.get("analysis.load_run (decode + align per step)", {})
+        lr = t.get("analysis.run.load_run (decode + align per step)", {})
         if "msgs_per_s" in lr:
             s.target("analyzer msgs/s (vs raw read)", f"{fmt(lr['msgs_per_s'], 0)} msgs/s = "
                      f"{fmt(ratio(lr['s'], raw), 2)}× the raw read time", None)

@@ -60,8 +60,7 @@ class AfoftsmcConfig:
     dt: float = 0.001
 
     def __post_init__(self) -> None:
-        _store_joint_vector(self, "c1", v.per_joint_positive)
-        _store_joint_vector(self, "c2", v.per_joint_positive)
+        _store_positive_gains(self, "c1", "c2")
         v.finite("lambda", self.lam)
         v.odd_ratio("beta", self.beta_q, self.beta_p)
         v.positive("epsilon", self.epsilon)
@@ -92,8 +91,7 @@ class CsmcConfig:
     dt: float = 0.001
 
     def __post_init__(self) -> None:
-        _store_joint_vector(self, "c", v.per_joint_positive)
-        _store_joint_vector(self, "eps_c", v.per_joint_positive)
+        _store_positive_gains(self, "c", "eps_c")
         v.positive("dt", self.dt)
         _check_gao_rate(self.q_c, self.dt)
 
@@ -112,9 +110,7 @@ class FtsmcConfig:
     dt: float = 0.001
 
     def __post_init__(self) -> None:
-        _store_joint_vector(self, "c1", v.per_joint_positive)
-        _store_joint_vector(self, "c2", v.per_joint_positive)
-        _store_joint_vector(self, "eps_c", v.per_joint_positive)
+        _store_positive_gains(self, "c1", "c2", "eps_c")
         v.in_open_interval("alpha", self.alpha, 0.0, 1.0)
         v.positive("dt", self.dt)
         _check_gao_rate(self.q_c, self.dt)
@@ -126,6 +122,12 @@ def _store_joint_vector(cfg: object, name: str, check) -> np.ndarray:
     arr = check(name, getattr(cfg, name))
     object.__setattr__(cfg, name, (float(arr[0]), float(arr[1])))
     return np.array(arr)
+
+
+def _store_positive_gains(cfg: object, *names: str) -> None:
+    """Each of ``names`` checked as 2 numbers > 0 (hip, knee) and stored as a float pair."""
+    for name in names:
+        _store_joint_vector(cfg, name, v.per_joint_positive)
 
 
 def _check_gao_rate(q_c: float, dt: float) -> None:
@@ -166,6 +168,52 @@ class _DiscreteSmc:
     def _record(self, *rows: np.ndarray) -> None:
         """Store this step's internals, one row per group, in ``signal_groups`` order."""
         self.signals[:] = rows
+
+    def _errors(self, x: np.ndarray, ref: RefSample) -> tuple[np.ndarray, np.ndarray]:
+        """(e1, e2): position and velocity errors x_d(k) − x(k)."""
+        e = ref.x_d - x
+        return e[:2], e[2:]
+
+    def _model_step(self, x: np.ndarray, ref: RefSample) -> tuple[np.ndarray, np.ndarray]:
+        """(x_d(k+1) − f(x(k)), M̂(q)/T) of the nominal model x(k+1) = f(x) + b u (eq 7-10):
+        what the torque must add to reach the reference next step, and the matrix it goes
+        through."""
+        f, mb = self.model.terms(x)
+        return ref.x_d_next - f, mb / self.dt
+
+
+class _GaoReaching(_DiscreteSmc):
+    """The baselines: u = M̂/T (eq + reach), with Gao's reaching term −(1 − q T) s + ε T sgn(s)
+    (eq 50 and 52). A baseline gives its surface s and the equivalent term in :meth:`_terms`."""
+
+    signal_groups = ("e1", "e2", "s", "u_eq", "u_sw", "u")
+
+    def __init__(self, config: CsmcConfig | FtsmcConfig, model: DiscreteModel) -> None:
+        super().__init__(model, config.dt)
+        self.update_config(config)
+
+    def update_config(self, config: CsmcConfig | FtsmcConfig) -> None:
+        self.config = config
+        self.eps = np.array(config.eps_c)
+        self.decay = 1.0 - config.q_c * config.dt
+
+    def _reach(self, s: np.ndarray) -> np.ndarray:
+        return -self.decay * s + self.eps * self.dt * np.sign(s)
+
+    def _terms(self, e1: np.ndarray, e2: np.ndarray, nxt: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(s, eq, reach) of this law, given the errors and x_d(k+1) − f(x(k))."""
+        raise NotImplementedError
+
+    def step(self, x: np.ndarray, ref: RefSample) -> np.ndarray:
+        e1, e2 = self._errors(x, ref)
+        nxt, inv_cb = self._model_step(x, ref)
+        s, eq, reach = self._terms(e1, e2, nxt)
+        u_eq = inv_cb @ eq
+        u_sw = inv_cb @ reach
+        u = u_eq + u_sw
+        self._record(e1, e2, s, u_eq, u_sw, u)
+        return u
 
 
 class Afoftsmc(_DiscreteSmc):
@@ -231,12 +279,9 @@ class Afoftsmc(_DiscreteSmc):
         return p * self.q * s - cfg.dt * p * phi * sig_alpha, p
 
     def step(self, x: np.ndarray, ref: RefSample) -> np.ndarray:
-        e = ref.x_d - x
-        e1, e2 = e[:2], e[2:]
+        e1, e2 = self._errors(x, ref)
         s, frac = self.surface(e1, e2)
-        f, mb = self.model.terms(x)
-        nxt = ref.x_d_next - f
-        inv_c1b = mb / self.dt
+        nxt, inv_c1b = self._model_step(x, ref)
         frac_eq = frac
         if self.config.predict_fractional:
             frac_eq = self.gl.peek(sig(nxt[:2], self.config.beta))
@@ -252,72 +297,40 @@ class Afoftsmc(_DiscreteSmc):
         return u
 
 
-class Csmc(_DiscreteSmc):
+class Csmc(_GaoReaching):
     """Conventional discrete SMC with Gao's reaching law (eq 49-50)."""
 
     name = "csmc"
-    signal_groups = ("e1", "e2", "s", "u_eq", "u_sw", "u")
-
-    def __init__(self, config: CsmcConfig, model: DiscreteModel) -> None:
-        super().__init__(model, config.dt)
-        self.update_config(config)
 
     def update_config(self, config: CsmcConfig) -> None:
-        self.config = config
+        super().update_config(config)
         self.c = np.array(config.c)
-        self.eps = np.array(config.eps_c)
-        self.decay = 1.0 - config.q_c * config.dt
 
-    def step(self, x: np.ndarray, ref: RefSample) -> np.ndarray:
-        e = ref.x_d - x
-        e1, e2 = e[:2], e[2:]
+    def _terms(self, e1: np.ndarray, e2: np.ndarray, nxt: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         s = self.c * e1 + e2
-        f, mb = self.model.terms(x)
-        nxt = ref.x_d_next - f
-        inv_cb = mb / self.dt
-        u_eq = inv_cb @ (self.c * nxt[:2] + nxt[2:])
-        u_sw = inv_cb @ (-self.decay * s + self.eps * self.dt * np.sign(s))
-        u = u_eq + u_sw
-        self._record(e1, e2, s, u_eq, u_sw, u)
-        return u
+        return s, self.c * nxt[:2] + nxt[2:], self._reach(s)
 
 
-class Ftsmc(_DiscreteSmc):
+class Ftsmc(_GaoReaching):
     """Discrete fast-terminal SMC (eq 51-52), corrected (default) or as printed."""
 
     name = "ftsmc"
-    signal_groups = ("e1", "e2", "s", "u_eq", "u_sw", "u")
-
-    def __init__(self, config: FtsmcConfig, model: DiscreteModel) -> None:
-        super().__init__(model, config.dt)
-        self.update_config(config)
 
     def update_config(self, config: FtsmcConfig) -> None:
-        self.config = config
+        super().update_config(config)
         self.c1 = np.array(config.c1)
         self.c2 = np.array(config.c2)
-        self.eps = np.array(config.eps_c)
-        self.decay = 1.0 - config.q_c * config.dt
 
-    def step(self, x: np.ndarray, ref: RefSample) -> np.ndarray:
+    def _terms(self, e1: np.ndarray, e2: np.ndarray, nxt: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         cfg = self.config
-        e = ref.x_d - x
-        e1, e2 = e[:2], e[2:]
         terminal = self.c2 * sig(e1, cfg.alpha)
         s = self.c1 * e1 + e2 + terminal
-        f, mb = self.model.terms(x)
-        nxt = ref.x_d_next - f
-        inv_cb = mb / self.dt
-        reach = -self.decay * s + self.eps * self.dt * np.sign(s)
+        reach = self._reach(s)
         if cfg.literal_eq51:
-            u_eq = inv_cb @ (self.c1 * nxt[:2] + nxt[2:])
-            reach = reach - self.c2 * sig(s, cfg.alpha)
-        else:
-            u_eq = inv_cb @ (self.c1 * nxt[:2] + nxt[2:] + terminal)
-        u_sw = inv_cb @ reach
-        u = u_eq + u_sw
-        self._record(e1, e2, s, u_eq, u_sw, u)
-        return u
+            return s, self.c1 * nxt[:2] + nxt[2:], reach - self.c2 * sig(s, cfg.alpha)
+        return s, self.c1 * nxt[:2] + nxt[2:] + terminal, reach
 
 
 @dataclass(frozen=True)
