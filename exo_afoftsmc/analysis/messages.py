@@ -11,7 +11,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from exo_afoftsmc.bags import bag_io
+from exo_afoftsmc.bags.message_types import typestore
 from exo_afoftsmc.base.errors import BagError, InputError
 
 __all__ = [
@@ -43,7 +43,7 @@ NS = 1_000_000_000
 def deserialize(data: bytes, msgtype: str, topic: str) -> Any:
     """One CDR message of type ``msgtype``; BagError naming ``topic`` for bytes that are not."""
     try:
-        return bag_io.typestore().deserialize_cdr(data, msgtype)
+        return typestore().deserialize_cdr(data, msgtype)
     except Exception as exc:  # rosbags raises several types for bad bytes
         raise BagError(topic, f"a message is not a valid {msgtype} ({exc})") from None
 

@@ -1,7 +1,7 @@
 """A run bag as per-step arrays (:class:`Run`, read by :func:`load_run`) and its metrics.
 
 Pure Python and numpy (no rclpy), so a bag recorded on a real exoskeleton can be analysed on any
-machine. :func:`load_run` reads a rosbag2 bag written by :mod:`exo_afoftsmc.bags.bag_io` (or by
+machine. :func:`load_run` reads a rosbag2 bag written by :mod:`exo_afoftsmc.bags.writer` (or by
 ``ros2 bag record``) into a :class:`Run`: one row per control step k, the state x(k) from
 ``/joint_states``, the reference sample x_d(k), the commanded torque u(k) answering that state,
 and, when the controller published them, its internals (e1, e2, s, u_eq, u_sw, u, frac, P).
@@ -31,7 +31,7 @@ from exo_afoftsmc.analysis.streams import (align, group_commands, internals_by_g
                                            joint_columns, median_step_ns, stamp_gaps, unique)
 from exo_afoftsmc.analysis.transitions import (ModeChange, distinct_changes, mode_changes,
                                                mode_warnings)
-from exo_afoftsmc.bags import bag_io
+from exo_afoftsmc.bags.reader import BagMessage, METADATA_FILE, bag_info, read_raw
 from exo_afoftsmc.bags.joint_states import JointStateBlock, decode_joint_states
 from exo_afoftsmc.base.errors import BagError, ExoError, InputError
 from exo_afoftsmc.control.metrics import JointMetrics, joint_metrics
@@ -130,7 +130,7 @@ def _read_yaml_mapping(path: Path, warnings: list[str]) -> dict[str, Any]:
 def _bag_metadata(root: Path, warnings: list[str]) -> dict[str, Any]:
     """custom_data of metadata.yaml, overlaid with the sidecar run.yaml when present."""
     merged: dict[str, Any] = {}
-    meta_path = root / bag_io.METADATA_FILE
+    meta_path = root / METADATA_FILE
     if meta_path.is_file():
         info = _read_yaml_mapping(meta_path, warnings).get("rosbag2_bagfile_information")
         custom = info.get("custom_data") if isinstance(info, dict) else None
@@ -158,9 +158,9 @@ def _joints_from_internals(blocks: Sequence[JointStateBlock]) -> list[str]:
     return joints
 
 
-def _collect(bag: Path, topics: Sequence[str]) -> dict[str, list[bag_io.BagMessage]]:
-    out: dict[str, list[bag_io.BagMessage]] = {t: [] for t in topics}
-    for message in bag_io.read_raw(bag, topics):
+def _collect(bag: Path, topics: Sequence[str]) -> dict[str, list[BagMessage]]:
+    out: dict[str, list[BagMessage]] = {t: [] for t in topics}
+    for message in read_raw(bag, topics):
         out[message.topic].append(message)
     return out
 
@@ -200,7 +200,7 @@ def load_run(bag: str | Path, joints: Sequence[str] | None = None,
 
 
 def _load(path: Path, joints_arg: Sequence[str] | None, dt_arg: float | None) -> Run:
-    info = bag_io.bag_info(path)
+    info = bag_info(path)
     root = Path(info["path"])
     present = info["topics"]
     warnings: list[str] = []

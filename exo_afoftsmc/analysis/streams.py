@@ -14,7 +14,7 @@ import numpy as np
 
 from exo_afoftsmc.analysis.messages import (FLOAT64_ARRAY, GROUP_COMMAND_TOPIC, STATE_TOPIC,
                                             deserialize)
-from exo_afoftsmc.bags import bag_io
+from exo_afoftsmc.bags.reader import BagMessage
 from exo_afoftsmc.bags.joint_states import JointStateBlock
 from exo_afoftsmc.base.errors import InputError
 
@@ -140,7 +140,7 @@ def internals_by_group(blocks: Sequence[JointStateBlock], joints: Sequence[str]
     return {group: unique(_in_arrival_order(parts)) for group, parts in per_group.items()}, total
 
 
-def group_commands(messages: Sequence[bag_io.BagMessage], state_log_ns: np.ndarray,
+def group_commands(messages: Sequence[BagMessage], state_log_ns: np.ndarray,
                    state_stamp_ns: np.ndarray, joints: int) -> Stream:
     """Float64MultiArray torques, each stamped with the last state logged before it."""
     index, stamps, values = [], [], []

@@ -14,7 +14,8 @@ import pytest
 
 from exo_afoftsmc.analysis.messages import (COMMAND_TOPIC, DIAGNOSTICS_TOPIC, GROUP_COMMAND_TOPIC,
                                             INTERNALS_TOPIC, REFERENCE_TOPIC, STATE_TOPIC)
-from exo_afoftsmc.bags import bag_io
+from exo_afoftsmc.bags.message_types import serialize, typestore
+from exo_afoftsmc.bags.writer import BagWriter
 from exo_afoftsmc.control.metrics import JointMetrics
 
 J = ("hip_flexion_r", "knee_flexion_r")
@@ -33,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def msg_types():
     """The typestore's message classes, by type name."""
-    return bag_io.typestore().types
+    return typestore().types
 
 
 def ros_time(ns: int):
@@ -47,14 +48,14 @@ def joint_state(stamp_ns: int, names: Sequence[str], position=(), velocity=(), e
     msg = t[JS](header=t["std_msgs/msg/Header"](stamp=ros_time(stamp_ns), frame_id=frame_id),
                 name=list(names), position=np.asarray(position, dtype=float),
                 velocity=np.asarray(velocity, dtype=float), effort=np.asarray(effort, dtype=float))
-    return bag_io.serialize(msg, JS)
+    return serialize(msg, JS)
 
 
 def float_array(values) -> bytes:
     t = msg_types()
     msg = t[F64](layout=t["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0),
                  data=np.asarray(values, dtype=float))
-    return bag_io.serialize(msg, F64)
+    return serialize(msg, F64)
 
 
 def diagnostics(stamp_ns: int, controller: str) -> bytes:
@@ -68,7 +69,7 @@ def diagnostics(stamp_ns: int, controller: str) -> bytes:
         values=[kv(key="controller_type", value="bogus")])
     msg = t[DIAG](header=t["std_msgs/msg/Header"](stamp=ros_time(stamp_ns), frame_id=""),
                   status=[other, status])
-    return bag_io.serialize(msg, DIAG)
+    return serialize(msg, DIAG)
 
 
 def trajectory(names: Sequence[str], times: np.ndarray, q: np.ndarray, dq: np.ndarray,
@@ -83,7 +84,7 @@ def trajectory(names: Sequence[str], times: np.ndarray, q: np.ndarray, dq: np.nd
             accelerations=ddq[k].astype(float), effort=np.empty(0), time_from_start=dur))
     msg = t[TRAJ](header=t["std_msgs/msg/Header"](stamp=ros_time(0), frame_id=""),
                   joint_names=list(names), points=points)
-    return bag_io.serialize(msg, TRAJ)
+    return serialize(msg, TRAJ)
 
 
 class Scenario:
@@ -130,7 +131,7 @@ def write_run_bag(path: Path, sc: Scenario, *, controller: str = "afoftsmc",
     labels = [f"{g}/{j}" for g in groups for j in internals_names]
     perm_state = [J.index(j) for j in state_names]
     perm_int = [J.index(j) for j in internals_names]
-    with bag_io.BagWriter(path, custom_data=custom_data) as w:
+    with BagWriter(path, custom_data=custom_data) as w:
         w.add_topic(STATE_TOPIC, JS)
         if command in ("joint_state", "both"):
             w.add_topic(COMMAND_TOPIC, JS)
@@ -152,7 +153,7 @@ def write_run_bag(path: Path, sc: Scenario, *, controller: str = "afoftsmc",
             while pending and pending[0][3] < ns:
                 topic, _, _, log_ns, data = pending.pop(0)
                 w.write(topic, log_ns, data)
-            w.write("/clock", ns, bag_io.serialize(msg_types()[CLOCK](clock=ros_time(ns)), CLOCK))
+            w.write("/clock", ns, serialize(msg_types()[CLOCK](clock=ros_time(ns)), CLOCK))
             if k in drop:
                 continue
             applied = sc.u[k - 1] if k > 0 else np.zeros(2)

@@ -8,7 +8,7 @@ from typing import Sequence
 import numpy as np
 
 from exo_afoftsmc.analysis.messages import MODE_TOPIC, SESSION_STATUS
-from exo_afoftsmc.bags import bag_io
+from exo_afoftsmc.bags.message_types import serialize
 from synthetic_runs import DIAG, DT, T_NS, Scenario, expected_metrics, msg_types, ros_time
 
 OK, WARN = 0, 1
@@ -53,7 +53,7 @@ def mode_message(stamp_ns: int, mode: str, previous: str = "", reason: str = "",
                         values=[kv(key="mode", value="bogus")])
     msg = t[DIAG](header=t["std_msgs/msg/Header"](stamp=ros_time(stamp_ns), frame_id=""),
                   status=[other, status] if other_first else [status])
-    return bag_io.serialize(msg, DIAG)
+    return serialize(msg, DIAG)
 
 
 def mode_extra(messages: Sequence[tuple[int, bytes]]) -> list[tuple[str, str, str, int, bytes]]:

@@ -10,7 +10,7 @@ import yaml
 
 from exo_afoftsmc.analysis.messages import COMMAND_TOPIC, GROUP_COMMAND_TOPIC, STATE_TOPIC
 from exo_afoftsmc.analysis.run import load_run, run_metrics
-from exo_afoftsmc.bags import bag_io
+from exo_afoftsmc.bags.writer import BagWriter
 from exo_afoftsmc.base.errors import BagError
 from synthetic_runs import (AFOFTSMC_GROUPS, DT, F64, J, JS, T_NS, Scenario, assert_metrics,
                             expected_metrics, float_array, joint_state, run_python, trajectory,
@@ -167,7 +167,7 @@ def test_run_yaml_sidecar_overrides_custom_data(tmp_path, scenario):
 # --------------------------------------------------------------------------- errors
 
 def test_missing_joint_states_is_an_error(tmp_path):
-    with bag_io.BagWriter(tmp_path / "no_states") as w:
+    with BagWriter(tmp_path / "no_states") as w:
         w.add_topic(COMMAND_TOPIC, JS)
         w.write(COMMAND_TOPIC, 0, joint_state(0, J, effort=[1.0, 2.0]))
     with pytest.raises(BagError, match="/joint_states") as info:
@@ -176,7 +176,7 @@ def test_missing_joint_states_is_an_error(tmp_path):
 
 
 def test_missing_commands_is_an_error(tmp_path):
-    with bag_io.BagWriter(tmp_path / "no_cmd") as w:
+    with BagWriter(tmp_path / "no_cmd") as w:
         w.add_topic(STATE_TOPIC, JS)
         w.add_topic(COMMAND_TOPIC, JS)
         for k in range(3):
@@ -206,7 +206,7 @@ def test_joints_absent_from_states_is_an_error(plain_bag):
 
 
 def test_wrong_state_type_is_an_error(tmp_path):
-    with bag_io.BagWriter(tmp_path / "wrong_type") as w:
+    with BagWriter(tmp_path / "wrong_type") as w:
         w.add_topic(STATE_TOPIC, F64)
         w.write(STATE_TOPIC, 0, float_array([1.0]))
     with pytest.raises(BagError, match="expected sensor_msgs/msg/JointState"):

@@ -7,7 +7,7 @@ from typing import Sequence
 import numpy as np
 import pytest
 
-from exo_afoftsmc.bags import bag_io
+from exo_afoftsmc.bags.message_types import typestore
 from exo_afoftsmc.bags.joint_states import decode_joint_states
 from exo_afoftsmc.base.errors import BagError
 from synthetic_runs import JS, J, joint_state, msg_types
@@ -54,7 +54,7 @@ def _check_decoded(blocks, expected: Sequence) -> None:
 def test_decoder_equals_rosbags_on_random_joint_states():
     rng = np.random.default_rng(7)
     layouts = _random_layouts(rng, 40)
-    store = bag_io.typestore()
+    store = typestore()
     payloads, expected = [], []
     for _ in range(600):
         names, frame, lengths = layouts[int(rng.integers(len(layouts)))]
@@ -70,7 +70,7 @@ def test_decoder_equals_rosbags_on_random_joint_states():
 
 def test_decoder_ignores_padding_and_trailing_bytes():
     rng = np.random.default_rng(11)
-    store = bag_io.typestore()
+    store = typestore()
     payloads, expected = [], []
     for names, frame, lengths in _random_layouts(rng, 12):
         msg = _random_message(rng, names, frame, lengths)
