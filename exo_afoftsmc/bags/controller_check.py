@@ -43,6 +43,7 @@ from exo_afoftsmc.base.config_files import config_dir, node_parameters
 from exo_afoftsmc.base.errors import InputError
 from exo_afoftsmc.control.sliding_mode import CONTROLLER_TYPES
 from exo_afoftsmc.ros import ros_io
+from exo_afoftsmc.ros.discovery import private_domain_id
 
 __all__ = ["CheckResult", "ControllerProcess", "ControllerSetup", "Recording", "compare",
            "controller_setup", "drive", "load_recording", "run_check"]
@@ -172,8 +173,8 @@ CHECK_DISCOVERY_RANGE = "LOCALHOST"
 
 
 def default_domain_id() -> int:
-    """A private ROS_DOMAIN_ID for the check, from the process id."""
-    return 1 + os.getpid() % 100
+    """A private ROS_DOMAIN_ID for the check (:func:`private_domain_id`)."""
+    return private_domain_id()
 
 
 class ControllerProcess:

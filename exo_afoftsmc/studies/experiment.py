@@ -34,6 +34,7 @@ from exo_afoftsmc.base.config_files import CASES, case_file, config_dir
 from exo_afoftsmc.base.errors import ExoError, ParameterError
 from exo_afoftsmc.base.param_spec import split_override
 from exo_afoftsmc.control.sliding_mode import CONTROLLER_TYPES
+from exo_afoftsmc.ros.discovery import private_domain_id
 
 NODES = {  # role -> (module, node name)
     "recorder": ("exo_afoftsmc.bags.record", "exo_record"),
@@ -330,7 +331,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         raise SystemExit(2)
     case = Path(args.case).stem if Path(args.case).suffix else args.case
     domain = args.domain_id if args.domain_id is not None else (
-        1 + os.getpid() % 100 if args.isolated else None)
+        private_domain_id() if args.isolated else None)
     env = ros_environment(domain, str(out.resolve()), isolated=args.isolated)
     out.mkdir(parents=True, exist_ok=True)
     specs = [RunSpec(c, case, out, args.duration, args.gait, args.time_mode, not args.no_record,

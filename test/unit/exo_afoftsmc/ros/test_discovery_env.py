@@ -130,3 +130,19 @@ def test_the_nodes_get_the_shipped_fastdds_profiles_unless_the_user_has_some(use
     env = experiment.ros_environment(None, "run")
     assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == "/etc/my_profiles.xml"
     assert "FASTDDS_DEFAULT_PROFILES_FILE" not in env
+
+
+@pytest.mark.parametrize("pid", [0, 41, 99, 100, 141, 4242])
+def test_private_domain_is_in_range_and_never_the_users(pid):
+    from exo_afoftsmc.ros.discovery import private_domain_id
+
+    free = private_domain_id(pid, user_domain="")
+    other = private_domain_id(pid, user_domain=str(free))
+    assert 1 <= free <= 100 and 1 <= other <= 100
+    assert other != free
+
+
+def test_private_domain_spreads_over_process_ids():
+    from exo_afoftsmc.ros.discovery import private_domain_id
+
+    assert len({private_domain_id(pid, user_domain="") for pid in range(100)}) == 100
