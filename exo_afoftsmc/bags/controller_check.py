@@ -41,6 +41,7 @@ from exo_afoftsmc.bags.replay_process import (
 )
 from exo_afoftsmc.base.config_files import config_dir, node_parameters
 from exo_afoftsmc.base.errors import InputError
+from exo_afoftsmc.base.processes import stop_process
 from exo_afoftsmc.control.sliding_mode import CONTROLLER_TYPES
 from exo_afoftsmc.ros import ros_io
 from exo_afoftsmc.ros.discovery import private_domain_id
@@ -212,14 +213,7 @@ class ControllerProcess:
     def stop(self) -> int | None:
         """SIGINT, then SIGKILL after STOP_TIMEOUT_S; the log file is removed."""
         try:
-            if self.popen.poll() is None:
-                self.popen.send_signal(signal.SIGINT)
-                try:
-                    self.popen.wait(timeout=STOP_TIMEOUT_S)
-                except subprocess.TimeoutExpired:
-                    self.popen.kill()
-                    self.popen.wait()
-            return self.popen.returncode
+            return stop_process(self.popen, STOP_TIMEOUT_S)
         finally:
             self.log.close()
             Path(self.log.name).unlink(missing_ok=True)

@@ -33,6 +33,7 @@ import yaml
 from exo_afoftsmc.base.config_files import CASES, case_file, config_dir
 from exo_afoftsmc.base.errors import ExoError, ParameterError
 from exo_afoftsmc.base.param_spec import split_override
+from exo_afoftsmc.base.processes import stop_process
 from exo_afoftsmc.control.sliding_mode import CONTROLLER_TYPES
 from exo_afoftsmc.ros.discovery import private_domain_id
 
@@ -211,15 +212,7 @@ class Runner:
 
 
 def _stop(p: Proc, signalled: bool = False) -> None:
-    if p.popen.poll() is not None:
-        return
-    if not signalled:
-        p.popen.send_signal(signal.SIGINT)
-    try:
-        p.popen.wait(timeout=STOP_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        p.popen.kill()
-        p.popen.wait()
+    stop_process(p.popen, STOP_TIMEOUT_S, signalled)
 
 
 def write_run_info(spec: RunSpec) -> None:
