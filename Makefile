@@ -17,7 +17,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.exo_afoftsmc-installed
 # Data files (package.xml, config, the ament marker) are copied into .venv even by an editable
 # install, so a change to any of them re-runs the install.
-STAMP_DEPS := setup.py setup.cfg package.xml resource/exo_afoftsmc $(wildcard config/*.yaml config/*.xml config/cases/*.yaml)
+STAMP_DEPS := setup.py setup.cfg package.xml resource/exo_afoftsmc $(wildcard config/*.yaml config/*.xml config/cases/*.yaml config/views/*)
 
 # Environment for every target and everything it runs. The venv is an ament prefix (it holds
 # share/ament_index/... and lib/exo_afoftsmc/ after the install). ROS_DOMAIN_ID and the ROS

@@ -32,6 +32,8 @@
   -->
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>mcap-ros2-support</exec_depend>
+  <!-- exo_foxglove imports `foxglove` (PyPI foxglove-sdk), which has no rosdep key: setup.py's
+       install_requires brings it for pip installs; on a colcon install, pip install it. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>

@@ -30,6 +30,7 @@ CONSOLE_SCRIPTS = {
     'exo_analyze': 'exo_afoftsmc.analysis.analyze:main',
     'exo_experiment': 'exo_afoftsmc.studies.experiment:main',
     'exo_offline': 'exo_afoftsmc.studies.offline:main',
+    'exo_foxglove': 'exo_afoftsmc.views.foxglove_bridge:main',
 }
 
 # Runtime dependencies, ROS 2 included. The ROS wheels stay in install_requires, not in an extra,
@@ -103,14 +104,17 @@ setup(
         'rosbags',
         'zstandard',
         'matplotlib',
+        # exo_foxglove: the Foxglove WebSocket server (exo_afoftsmc/views/foxglove_bridge.py)
+        'foxglove-sdk>=0.30,<0.31',
         *ROS_WHEELS,
     ],
     extras_require={
         # colcon is here because test/integration/test_packaging.py builds the tree with it;
         # pytest-rerunfailures serves the `flaky` marker of test_record.py; mcap-bag-parser
-        # brings rosx_introspection, PlotJuggler's message parser (test_plotjuggler_parser.py).
+        # brings rosx_introspection, PlotJuggler's message parser (test_plotjuggler_parser.py,
+        # test_layouts.py); websockets is the Foxglove client of test_foxglove_bridge.py.
         'test': ['pytest', 'hypothesis', 'pytest-timeout', 'pytest-rerunfailures',
-                 'colcon-common-extensions', 'mcap-bag-parser'],
+                 'colcon-common-extensions', 'mcap-bag-parser', 'websockets'],
         # The OpenSim plant backend (plant parameter model: opensim, case `opensim`); its
         # Python API is a self-contained cp311 wheel, no system libraries needed.
         'opensim': ['opensim==4.6'],

@@ -144,8 +144,9 @@ def _loop_figures(plant: dict, duration: float, cpu: dict[str, float]) -> dict:
 
 def experiment(controller: str, case: str, duration: float, domain: int, env_for, out: Path,
                record: bool = True, time_mode: str = "lockstep",
-               params: tuple[str, ...] = ()) -> dict:
-    """One ``exo_experiment`` run (recorder, reference, controller, plant as processes)."""
+               params: tuple[str, ...] = (), extra: tuple[str, ...] = ()) -> dict:
+    """One ``exo_experiment`` run (recorder, reference, controller, plant as processes);
+    ``extra``: more exo_experiment options (e.g. ``--foxglove 0``)."""
     args = [PYTHON, "-m", "exo_afoftsmc.studies.experiment", "--controller", controller, "--case", case,
             "--duration", str(duration), "--output", str(out), "--domain-id", str(domain),
             "--no-report", "--time-mode", time_mode]
@@ -153,6 +154,7 @@ def experiment(controller: str, case: str, duration: float, domain: int, env_for
         args.append("--no-record")
     for p in params:
         args += ["-p", p]
+    args += list(extra)
     out.mkdir(parents=True, exist_ok=True)
     child = start(args, env_for(domain), log=out / "experiment.log")
     logs = out / "logs" / f"{controller}_{case}"

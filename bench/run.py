@@ -7,7 +7,8 @@ Sections: laws (controller compute per step), offline (the loop without middlewa
 controller (the node's state → command path, bench/controller_path.py), lockstep (the loop over
 topics, separate processes, against a bare ping-pong), composed (the three nodes in one
 process), realtime (1 kHz wall clock), robot (exo_controller against the plant as a
-ros2_control robot, with the real-time options), recorder, analyzer. ``--quick`` shortens
+ros2_control robot, with the real-time options), recorder, analyzer, foxglove (the lockstep
+loop with and without the exo_foxglove live view, bench/foxglove_overhead.py). ``--quick`` shortens
 every run (for a smoke test; figures are noisier). ``--before REV`` also measures the code
 with the hot-path files (HOT_PATH below) as they were at REV, everything else as in the
 working tree, alternately with the current code: the before/after section.
@@ -37,12 +38,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
 
 import bags  # noqa: E402
+import foxglove_overhead  # noqa: E402
 import rosloop  # noqa: E402
 from common import (BENCH, PYTHON, REPO, Section, bench_domain, children, fmt, load_text,  # noqa: E402
                     loadavg, machine, ratio, ros_env, run_json, verdict)
 
 SECTIONS = ("laws", "offline", "controller", "lockstep", "composed", "realtime", "robot",
-            "bags", "recorder", "analyzer")
+            "bags", "recorder", "analyzer", "foxglove")
 #: The core hot-path files this benchmark work may edit (``--before`` takes them from REV).
 #: (exo_reference/gait.py left the list when the gait-file work changed its interface: a
 #: ``--before`` older than that would mix two versions.)
@@ -754,6 +756,19 @@ class Bench:
                      f"{fmt(ratio(lr['s'], raw), 2)}× the raw read time", None)
         self.close(s)
 
+    def foxglove(self) -> None:
+        s = self.section("foxglove", "Live view: the lockstep loop with and without exo_foxglove")
+        pairs, duration = (1, 3.0) if self.quick else (3, 10.0)
+        res = foxglove_overhead.measure(self.domain, self.env_for, self.work, duration, pairs)
+        s.text("AFOFTSMC, nominal, recorded; runs without and with `--foxglove` alternate, and "
+               "with it a WebSocket client subscribed to every channel drains the frames.")
+        s.text()
+        s.table(["run", "µs/step (median)", "runs"],
+                [["without exo_foxglove", fmt(res["median_without_us"]), pairs],
+                 ["with exo_foxglove + client", fmt(res["median_with_us"]), pairs]])
+        s.target("per-step time with / without the bridge", f"{fmt(res['ratio'], 3)}×", None)
+        self.close(s)
+
 
 def _median_floor(floors: list[dict]) -> dict:
     keys = ("per_step_us", "rtt_us_median", "rtt_us_p99")
@@ -854,7 +869,8 @@ def main(argv: list[str] | None = None) -> int:
             steps = [("laws", None), ("offline", None), ("controller", bench.controller),
                      ("lockstep", bench.lockstep), ("composed", bench.composed),
                      ("realtime", bench.realtime), ("robot", bench.robot),
-                     ("bags", bench.bags), ("recorder", bench.recorder), ("analyzer", bench.analyzer)]
+                     ("bags", bench.bags), ("recorder", bench.recorder), ("analyzer", bench.analyzer),
+                     ("foxglove", bench.foxglove)]
             if "laws" in want or "offline" in want:
                 print("bench: core (laws/offline)", flush=True)
                 bench.core(want)

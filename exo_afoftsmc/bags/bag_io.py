@@ -172,7 +172,7 @@ def _require_known_type(msgtype: str, topic: str) -> None:
 
 
 @functools.cache
-def _definition(msgtype: str) -> tuple[str, str]:
+def message_definition(msgtype: str) -> tuple[str, str]:
     """(full ros2msg definition text with its dependencies, RIHS01 type hash)."""
     store = typestore()
     text, _ = store.generate_msgdef(msgtype, ros_version=2)
@@ -301,7 +301,7 @@ class BagWriter:
             raise BagError(topic, "a topic name must be absolute, like '/joint_states'")
         msgtype = normalize_msgtype(msgtype)
         _require_known_type(msgtype, topic)
-        text, rihs01 = _definition(msgtype)
+        text, rihs01 = message_definition(msgtype)
         profiles = _qos_list(qos)
         with self._lock:
             self._check_open()
@@ -654,7 +654,7 @@ def _rewrite(contents: _Contents) -> tuple[Path, Path]:
                 raise BagError(topic.name, f"cannot repair: type '{topic.msgtype}' has no "
                                            "recorded hash and is not in the Jazzy typestore")
             conns[topic.name] = writer.add_connection(
-                topic.name, topic.msgtype, msgdef=topic.schema or _definition(topic.msgtype)[0],
+                topic.name, topic.msgtype, msgdef=topic.schema or message_definition(topic.msgtype)[0],
                 rihs01=topic.type_hash, offered_qos_profiles=topic.qos)
         for message in _messages(contents, None):
             writer.write(conns[message.topic], message.t_ns, message.data)

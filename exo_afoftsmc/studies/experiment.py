@@ -5,10 +5,12 @@ everything cleanly and analyses the bags.
     exo_experiment [--controller NAME | --compare NAME ...] [--case nominal|mismatch|mismatch_offset]
                    [--duration S] [--output DIR] [--gait FILE] [--time-mode lockstep|realtime]
                    [-p node:name=value ...] [--no-record] [--isolated | --domain-id N]
+                   [--foxglove [PORT]]
 
 The nodes get this process's environment: its ROS_DOMAIN_ID (or ``--domain-id N``) and its
 ROS discovery settings, so nodes on other hosts can join the run. ``--isolated`` instead runs
-in a private ROS_DOMAIN_ID with discovery limited to this host.
+in a private ROS_DOMAIN_ID with discovery limited to this host. ``--foxglove [PORT]`` also
+runs ``exo_foxglove`` (the live view for the Foxglove app, default port 8765) with the nodes.
 
 Under DIR: one rosbag2 bag per controller run (``<controller>_<case>/``, each with its
 metadata.yaml and a ``run.yaml`` that says how it was made), ``logs/``, ``report.md``,
@@ -40,7 +42,9 @@ NODES = {  # role -> (module, node name)
     "reference": ("exo_reference.node", "exo_reference"),
     "controller": ("exo_afoftsmc.controller.node", "exo_controller"),
     "plant": ("exo_plant_sim.node", "exo_plant_sim"),
+    "foxglove": ("exo_afoftsmc.views.foxglove_bridge", "exo_foxglove"),
 }
+FOXGLOVE_PORT = 8765
 START_TIMEOUT_S = 60.0
 #: The two loops of a real-time run get controller_manager's real-time options (one warning
 #: each and normal scheduling where not permitted; -p overrides them).
@@ -74,6 +78,13 @@ class RunSpec:
     time_mode: str = "lockstep"
     record: bool = True
     overrides: dict[str, list[str]] = field(default_factory=dict)
+    foxglove: int | None = None
+
+    @property
+    def listeners(self) -> int:
+        """The nodes besides the controller that subscribe to the loop (recorder, bridge): the
+        controller waits for them on its outputs, the plant on its states."""
+        return int(self.record) + int(self.foxglove is not None)
 
     @property
     def name(self) -> str:
@@ -97,16 +108,18 @@ def _ros_args(role: str, spec: RunSpec) -> list[str]:
             args += ["-p", f"duration:={spec.duration + 0.1}"]
     elif role == "controller":
         args += ["--params-file", str(cfg / f"{spec.controller}.yaml"),
-                 "-p", f"recorders:={1 if spec.record else 0}"]
+                 "-p", f"recorders:={spec.listeners}"]
     elif role == "plant":
         args += ["--params-file", str(cfg / "plant_sim.yaml"),
                  "--params-file", str(case_file(spec.case)),
                  "-p", f"time_mode:={spec.time_mode}",
-                 "-p", f"min_subscribers:={2 if spec.record else 1}",
+                 "-p", f"min_subscribers:={1 + spec.listeners}",
                  "-p", f"clock_subscribers:={(3 if sim else 1) if spec.record else 0}"]
         if spec.duration:
             args += ["-p", f"duration:={spec.duration}"]
-    if role in ("controller", "recorder"):
+    elif role == "foxglove":
+        args += ["-p", f"port:={spec.foxglove}"]
+    if role in ("controller", "recorder", "foxglove"):
         args += ["-p", f"use_sim_time:={'true' if sim else 'false'}"]
     if role == "reference":
         # the simulated plant's states are stamped kT in real time too (its /clock): rolling
@@ -163,6 +176,8 @@ class Runner:
             # recorder is matched on all its outputs (recorders: 1), nor does the plant start
             # before it subscribes (min_subscribers, clock_subscribers).
             self.start("recorder")
+        if spec.foxglove is not None:
+            self.start("foxglove")
         self.start("reference")
         self.start("controller")
         plant = self.start("plant")
@@ -171,7 +186,7 @@ class Runner:
             raise ExperimentError(f"plant exited with code {plant.popen.returncode}:\n{plant.tail()}")
         self.check_alive(except_role="plant")
         self.stop_roles("controller", "reference")     # together; the recorder last, so that
-        self.stop_roles("recorder")                    # it has the final zero torque
+        self.stop_roles("recorder", "foxglove")        # it has the final zero torque
 
     def follow(self, plant: Proc) -> None:
         last = ""
@@ -280,11 +295,14 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     ap.add_argument("--gait", help="reference gait file (.mot/.sto/.csv) instead of the builtin one")
     ap.add_argument("--time-mode", choices=("lockstep", "realtime"), default="lockstep")
     ap.add_argument("-p", "--param", action="append", default=[], metavar="NODE:NAME=VALUE",
-                    help="parameter override for reference|controller|plant|recorder, e.g. "
+                    help="parameter override for reference|controller|plant|recorder|foxglove, e.g. "
                          "plant:disturbance=none or controller:afoftsmc.memory=300")
     ap.add_argument("--no-record", action="store_true", help="do not record a bag (no report)")
     ap.add_argument("--no-figures", action="store_true", help="report tables only")
     ap.add_argument("--no-report", action="store_true", help="record the bags, do not analyse them")
+    ap.add_argument("--foxglove", nargs="?", type=int, const=FOXGLOVE_PORT, metavar="PORT",
+                    help="also run exo_foxglove, the live view for the Foxglove app, on PORT "
+                         f"(default {FOXGLOVE_PORT}; 0: any free port, in logs/<run>/foxglove.log)")
     ap.add_argument("--monte-carlo", type=int, metavar="N",
                     help="instead of a ROS run: the offline Monte-Carlo robustness study of N draws "
                          "(with --seed S [--workers W] [--output DIR] [--duration S] [--gait FILE ...] "
@@ -298,6 +316,8 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     args = ap.parse_args(list(argv))
     if args.duration is not None and not args.duration > 0:
         ap.error("--duration must be > 0")
+    if args.foxglove is not None and not 0 <= args.foxglove <= 65535:
+        ap.error("--foxglove PORT must be in [0, 65535]")
     overrides: dict[str, list[str]] = {}
     for item in args.param:
         try:
@@ -334,7 +354,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     env = ros_environment(domain, str(out.resolve()), isolated=args.isolated)
     out.mkdir(parents=True, exist_ok=True)
     specs = [RunSpec(c, case, out, args.duration, args.gait, args.time_mode, not args.no_record,
-                     args.overrides) for c in controllers]
+                     args.overrides, args.foxglove) for c in controllers]
     interrupted = False
     for spec in specs:
         runner = Runner(spec, env, show_progress=sys.stderr.isatty())

@@ -8,13 +8,15 @@ from pathlib import Path
 from exo_afoftsmc.control.config import CONTROLLER_NODE_PARAMS
 from exo_afoftsmc.base.param_spec import ParamSpec
 from exo_plant_sim.config import PLANT_NODE_PARAMS
+from exo_afoftsmc.views.foxglove_bridge import BRIDGE_PARAMS
 from exo_reference.config import REFERENCE_NODE_PARAMS
 
 NODES = (("exo_controller", "config/afoftsmc.yaml, csmc.yaml, ftsmc.yaml (the paper); "
           "afoftsmc_hardware.yaml, csmc_hardware.yaml, ftsmc_hardware.yaml (a robot)", CONTROLLER_NODE_PARAMS),
          ("exo_plant_sim", "config/plant_sim.yaml (+ config/cases/*.yaml), robot_ros2_control.yaml",
           PLANT_NODE_PARAMS),
-         ("exo_reference", "config/reference.yaml", REFERENCE_NODE_PARAMS))
+         ("exo_reference", "config/reference.yaml", REFERENCE_NODE_PARAMS),
+         ("exo_foxglove", "none (command line: exo_experiment --foxglove [PORT])", BRIDGE_PARAMS))
 
 
 def _rule(spec: ParamSpec) -> str:

@@ -45,6 +45,7 @@ exo_replay = exo_afoftsmc.bags.replay:main
 exo_analyze = exo_afoftsmc.analysis.analyze:main
 exo_experiment = exo_afoftsmc.studies.experiment:main
 exo_offline = exo_afoftsmc.studies.offline:main
+exo_foxglove = exo_afoftsmc.views.foxglove_bridge:main
 """.strip().splitlines()))
 EXEC_DEPENDS = {
     'rclpy', 'sensor_msgs', 'std_msgs', 'trajectory_msgs', 'rosgraph_msgs', 'diagnostic_msgs',
@@ -55,11 +56,11 @@ EXEC_DEPENDS = {
 TEST_DEPENDS = {'python3-pytest', 'python3-pytest-timeout', 'python3-hypothesis',
                 'python3-colcon-common-extensions'}
 INSTALL_REQUIRES = {
-    'numpy', 'pyyaml', 'mcap', 'rosbags', 'zstandard', 'matplotlib',
+    'numpy', 'pyyaml', 'mcap', 'rosbags', 'zstandard', 'matplotlib', 'foxglove-sdk',
     'ros-jazzy-rclpy', 'ros-jazzy-common-interfaces',
 }
 TEST_EXTRA = {'pytest', 'hypothesis', 'pytest-timeout', 'pytest-rerunfailures',
-              'colcon-common-extensions', 'mcap-bag-parser'}
+              'colcon-common-extensions', 'mcap-bag-parser', 'websockets'}
 # Each top-level module the packages import from outside the tree and the standard library,
 # with its rosdep key in package.xml (rosdistro rosdep/python.yaml; ROS packages by name).
 # None: rosdep has no key for that Python module; it comes with the keyed one named after it.
@@ -73,6 +74,7 @@ IMPORT_KEYS = {
     'std_srvs': 'std_srvs', 'sensor_msgs': 'sensor_msgs', 'trajectory_msgs': 'trajectory_msgs',
     'diagnostic_msgs': 'diagnostic_msgs',
     'opensim': None,        # the `opensim` extra of setup.py (a PyPI wheel, no rosdep key)
+    'foxglove': None,       # foxglove-sdk (PyPI, no rosdep key): install_requires
 }
 OPTIONAL_EXTRAS = {'opensim': 'opensim'}
 SOURCE_PACKAGES = ('exo_afoftsmc', 'exo_plant_sim', 'exo_reference')

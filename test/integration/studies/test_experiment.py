@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from helpers import domain_id_for, ros_env, wait_until
+from helpers import domain_id_for, read_bag, ros_env, stamps, wait_until
 
 
 def run_processes(marker: str) -> list[int]:
@@ -90,9 +90,27 @@ def test_ctrl_c_stops_every_node_and_closes_the_bag(tmp_path):
     (["--duration", "-1"], "--duration must be > 0"),
     (["-p", "plant=duration"], "NODE:NAME=VALUE with NODE one of"),
     (["--controller", "pid"], "invalid choice"),
+    (["--foxglove", "70000"], "--foxglove PORT must be in [0, 65535]"),
 ])
 def test_bad_command_line_exits_2(tmp_path, args, message):
     proc = subprocess.run([sys.executable, "-m", "exo_afoftsmc.studies.experiment", "--output",
                            str(tmp_path), *args], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert message in proc.stderr
+
+
+def test_foxglove_runs_alongside_the_nodes_and_stops_with_them(tmp_path):
+    """``--foxglove``: the bridge serves during the run, the recorder still misses nothing (the
+    controller and the plant wait for both listeners), and no process is left afterwards."""
+    domain = domain_id_for("experiment-foxglove")
+    proc = subprocess.run(experiment_cmd(tmp_path, domain, "--controller", "csmc",
+                                         "--duration", "0.3", "--foxglove", "0"),
+                          env=ros_env(domain), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    log = (tmp_path / "logs" / "csmc_nominal" / "foxglove.log").read_text()
+    assert "serving Foxglove WebSocket on ws://127.0.0.1:" in log
+    bag = read_bag(tmp_path / "csmc_nominal")
+    assert len(bag["/joint_states"]) == 300
+    assert len(bag["/exo_controller/internals"]) == 300
+    assert stamps(bag["/joint_states"])[0] == 0         # from the very first state
+    assert run_processes(str(tmp_path.resolve())) == []

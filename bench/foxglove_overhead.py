@@ -1,0 +1,113 @@
+"""What the live view costs the loop: lockstep runs with and without ``exo_foxglove``
+(``exo_experiment --foxglove``), back to back, alternating, each with the recorder; with the
+bridge, a WebSocket client subscribed to every channel drains the frames, as the Foxglove app
+would. Reported as the median per-step wall time of each and their ratio.
+
+    python bench/foxglove_overhead.py [--quick] [--pairs N] [--duration S] [--domain-id N]
+
+Also a section of bench/run.py (``--only foxglove``). Nothing here asserts on timing.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+import rosloop
+from common import bench_domain, fmt, ratio, ros_env
+
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+PORT_LINE = re.compile(r"serving Foxglove WebSocket on ws://([\d.]+):(\d+)")
+
+
+class Client(threading.Thread):
+    """Waits for the bridge's port in its log, subscribes to every channel, counts frames."""
+
+    def __init__(self, log: Path, timeout: float) -> None:
+        super().__init__(daemon=True)
+        self.log, self.deadline, self.frames, self.done = log, time.monotonic() + timeout, 0, False
+
+    def run(self) -> None:
+        from websockets.sync.client import connect
+        while not self.done and time.monotonic() < self.deadline:
+            match = PORT_LINE.search(self.log.read_text()) if self.log.exists() else None
+            if match:
+                break
+            time.sleep(0.05)
+        else:
+            return
+        with connect(f"ws://{match.group(1)}:{match.group(2)}", subprotocols=SUBPROTOCOLS,
+                     max_size=None, proxy=None) as ws:
+            channels = []
+            while not channels:
+                msg = json.loads(ws.recv(timeout=10))
+                channels = msg.get("channels", []) if msg.get("op") == "advertise" else []
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                {"id": i + 1, "channelId": c["id"]} for i, c in enumerate(channels)]}))
+            while not self.done:
+                try:
+                    if isinstance(ws.recv(timeout=0.5), bytes):
+                        self.frames += 1
+                except TimeoutError:
+                    continue
+                except Exception:  # noqa: BLE001 - the bridge stopped with the run
+                    return
+
+
+def measure(domain: int, env_for, work: Path, duration: float, pairs: int) -> dict:
+    """Alternating runs without and with the bridge; per-step wall times [µs] of each."""
+    runs: dict[str, list[float]] = {"without": [], "with": []}
+    frames = []
+    for i in range(pairs):
+        for tag in ("without", "with"):
+            out = work / f"foxglove_{tag}_{i}"
+            extra = ("--foxglove", "0") if tag == "with" else ()
+            client = Client(out / "logs" / "afoftsmc_nominal" / "foxglove.log", 120 + 30 * duration)
+            if extra:
+                client.start()
+            try:
+                res = rosloop.experiment("afoftsmc", "nominal", duration, domain, env_for, out,
+                                         extra=extra)
+            finally:
+                client.done = True
+            if extra:
+                client.join(timeout=10)
+                frames.append(client.frames)
+            runs[tag].append(res["per_step_us"])
+    without, with_ = float(np.median(runs["without"])), float(np.median(runs["with"]))
+    return {"per_step_us": runs, "median_without_us": without, "median_with_us": with_,
+            "ratio": ratio(with_, without), "frames_received": frames,
+            "duration_s": duration, "pairs": pairs}
+
+
+def report(res: dict) -> str:
+    return (f"lockstep AFOFTSMC, {res['duration_s']} s simulated, {res['pairs']} pairs: "
+            f"{fmt(res['median_without_us'])} µs/step without the bridge, "
+            f"{fmt(res['median_with_us'])} µs/step with it and a subscribed client "
+            f"(frames received per run: {res['frames_received']}): ratio {fmt(res['ratio'], 3)}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="bench/foxglove_overhead.py", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="1 pair of 2 s runs")
+    ap.add_argument("--pairs", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--domain-id", type=int)
+    args = ap.parse_args(argv)
+    domain = args.domain_id if args.domain_id is not None else bench_domain(7)
+    pairs, duration = (1, 2.0) if args.quick else (args.pairs, args.duration)
+    with tempfile.TemporaryDirectory(prefix="exo_bench_foxglove_") as work:
+        res = measure(domain, ros_env, Path(work), duration, pairs)
+    print(report(res))
+    print(json.dumps(res, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
