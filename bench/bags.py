@@ -188,4 +188,45 @@ def analyzer(bag: Path, repeats: int = 3) -> dict:
             continue
         timings[name] = {"s": best, "msgs_per_s": total / best}
     out["timings"] = timings
+    out["decoder"] = decoder(bag, repeats)
+    return out
+
+
+def decoder(bag: Path, repeats: int = 3) -> dict:
+    """The batched JointState decoder against per-message decoding, on the bag's two
+    JointState topics: seconds (best of ``repeats``) to turn every payload into arrays."""
+    import numpy as np
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    from exo_afoftsmc.bags.joint_states import decode_joint_states
+    from exo_afoftsmc.bags.message_types import typestore
+    from exo_afoftsmc.bags.reader import read_raw
+
+    store = typestore()
+    out = {}
+    for topic in ("/joint_states", "/exo_controller/internals"):
+        payloads = [m.data for m in read_raw(bag, [topic])]
+
+        def batched():
+            return decode_joint_states(payloads)
+
+        def rosbags_each():
+            return [np.asarray(store.deserialize_cdr(d, "sensor_msgs/msg/JointState").position)
+                    for d in payloads]
+
+        def rclpy_each():
+            return [np.asarray(deserialize_message(d, JointState).position) for d in payloads]
+
+        times = {}
+        for name, fn in (("batched decode_joint_states", batched),
+                         ("rosbags deserialize_cdr per message", rosbags_each),
+                         ("rclpy deserialize_message per message", rclpy_each)):
+            best = float("inf")
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                fn()
+                best = min(best, time.perf_counter() - t0)
+            times[name] = best
+        out[topic] = {"messages": len(payloads), "s": times}
     return out

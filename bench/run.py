@@ -751,6 +751,23 @@ class Bench:
                 rows.append([name, f"{v['s']:.3f}", fmt(v["msgs_per_s"], 0),
                              fmt(ratio(v["s"], raw), 2) if raw else "–"])
         s.table(["reader", "s", "msgs/s", "time / raw read (reader)"], rows)
+        s.text()
+        s.text("The batched JointState decoder (`exo_afoftsmc/bags/joint_states.py`: one pass "
+               "over the CDR bytes of every message of a topic, columns as numpy views) against "
+               "decoding each message with rosbags or rclpy, on the same bag's JointState topics:")
+        s.text()
+        drows, speedups = [], []
+        for topic, d in r["decoder"].items():
+            ours = d["s"]["batched decode_joint_states"]
+            for name, sec in d["s"].items():
+                drows.append([topic, d["messages"], name, f"{sec * 1e3:.1f}",
+                              fmt(ratio(sec, ours), 1)])
+                if name != "batched decode_joint_states":
+                    speedups.append(ratio(sec, ours))
+        s.table(["topic", "messages", "decoder", "ms", "time / batched"], drows)
+        if speedups:
+            s.target("batched JointState decoder vs per-message decoding",
+                     f"{fmt(min(speedups), 1)}–{fmt(max(speedups), 1)}× faster", None)
         lr = t.get("analysis.run.load_run (decode + align per step)", {})
         if "msgs_per_s" in lr:
             s.target("analyzer msgs/s (vs raw read)", f"{fmt(lr['msgs_per_s'], 0)} msgs/s = "
