@@ -54,7 +54,7 @@ def load_tree(tree: Path) -> SimpleNamespace:
         )
     finally:
         sys.path.remove(str(tree))
-    where = Path(ns.scenario.__file__).resolve().parents[1]
+    where = Path(ns.scenario.__file__).resolve().parents[2]
     if where != tree.resolve():
         raise RuntimeError(f"imported {where}, not {tree}")
     return ns
