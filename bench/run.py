@@ -833,7 +833,7 @@ def write_markdown(path: Path, bench: Bench, elapsed: float) -> None:
     for s in bench.sections:
         blocks[s.key] = (s.markdown() + f"\n<!-- targets: {json.dumps(s.targets)} -->\n")
     order = ["laws", "offline", "parity", "controller", "lockstep", "composed", "realtime",
-             "robot", "bags", "recorder", "analyzer"]
+             "robot", "bags", "recorder", "analyzer", "foxglove", "studies"]
     targets = []
     for key in order:
         if key in blocks:
