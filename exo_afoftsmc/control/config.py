@@ -170,21 +170,25 @@ def observer_config(p: Mapping[str, Any]) -> DobConfig:
     return DobConfig(bandwidth=p["dob_bandwidth"], delay_steps=delay, dt=p["dt"])
 
 
-def build_controller(overrides: Mapping[str, Any] | None = None) -> SafeController:
-    """The law followed by its safety filter, as the controller node runs it."""
+def build_controller(overrides: Mapping[str, Any] | None = None,
+                     batch: int | None = None) -> SafeController:
+    """The law followed by its safety filter, as the controller node runs it. ``batch`` = B:
+    one controller stepping B runs of this configuration at once (x (B, 4), ref fields (B, 2),
+    u (B, 2)); ``adaptive`` delay compensation is then ``predict`` (offline)."""
     p = resolve(CONTROLLER_PARAMS, overrides)
     model = nominal_model(p)
-    law = make_law(p["controller_type"], model, law_configs(p))
-    predictor = (StatePredictor(model, p["delay_steps"])
+    law = make_law(p["controller_type"], model, law_configs(p), batch)
+    predictor = (StatePredictor(model, p["delay_steps"], batch)
                  if p["delay_compensation"] != "none" else None)
     dob_config = observer_config(p)        # checked even when the observer is off
-    observer = (DisturbanceObserver(model, dob_config)
+    observer = (DisturbanceObserver(model, dob_config, batch)
                 if p["disturbance_observer"] == "dob" else None)
-    return SafeController(law, SafetyFilter(safety_config(p)), predictor, observer)
+    return SafeController(law, SafetyFilter(safety_config(p), batch), predictor, observer)
 
 
-def build_law(overrides: Mapping[str, Any] | None = None) -> ControlLaw:
-    """The law named by ``controller_type`` with its nominal model, from controller parameters."""
+def build_law(overrides: Mapping[str, Any] | None = None, batch: int | None = None) -> ControlLaw:
+    """The law named by ``controller_type`` with its nominal model, from controller parameters
+    (``batch``: as :func:`build_controller`)."""
     p = resolve(CONTROLLER_PARAMS, overrides)
     configs = law_configs(p)
-    return make_law(p["controller_type"], nominal_model(p), configs)
+    return make_law(p["controller_type"], nominal_model(p), configs, batch)

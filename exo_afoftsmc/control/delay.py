@@ -27,6 +27,7 @@ from collections import deque
 import numpy as np
 
 from exo_afoftsmc.base.errors import ParameterError
+from exo_afoftsmc.control.batch import lead_shape
 
 DELAY_COMPENSATIONS = ("none", "predict", "adaptive")
 #: commands kept (a delay longer than this many periods is not predicted over)
@@ -36,13 +37,17 @@ HISTORY = 64
 class StatePredictor:
     """x̂(k+d) from x(k) and the commands sent with the updates they act from (``predict``,
     then ``push`` the new one). Offline every call is the next period and d = ``steps``; the
-    node calls :meth:`schedule` first with the state's stamp and its delay."""
+    node calls :meth:`schedule` first with the state's stamp and its delay.
 
-    def __init__(self, model, steps: int) -> None:
+    With ``batch`` = B it predicts B runs at once (x (B, 4), commands (B, 2)) that share the
+    stamps and the delay (offline, ``predict``): the model's batched :meth:`predict`."""
+
+    def __init__(self, model, steps: int, batch: int | None = None) -> None:
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
             raise ParameterError("delay_steps", "a whole number of control periods >= 1", steps)
         self.model = model
         self.steps = steps
+        self._shape = lead_shape(batch) + (2,)
         self.dt_ns = round(model.dt * 1e9)
         self.reset()
 
@@ -71,7 +76,7 @@ class StatePredictor:
         for effective, u in reversed(self._sent):
             if effective <= t_ns:
                 return u
-        return np.zeros(2)
+        return np.zeros(self._shape)
 
     def predict(self, x: np.ndarray, bias: np.ndarray | None = None) -> np.ndarray:
         """x̂(k+d). ``bias`` [N·m] is added to every torque: the torque disturbance estimated

@@ -60,6 +60,7 @@ import numpy as np
 
 from exo_afoftsmc.base import validation as v
 from exo_afoftsmc.base.errors import ParameterError
+from exo_afoftsmc.control.batch import lead_shape
 
 DISTURBANCE_OBSERVERS = ("none", "dob")
 
@@ -96,14 +97,17 @@ class DisturbanceObserver:
     """``tau = dob.update(y)`` at each step on the measured state, then ``dob.push(u_sent)``.
 
     After :meth:`update`, :attr:`raw` is τ̂_d(k) and :attr:`filtered` τ̃_d(k) [N·m], the two
-    rows of :attr:`signal_groups`."""
+    rows of :attr:`signal_groups`. With ``batch`` = B it observes B runs at once (y (B, 4),
+    commands and estimates (B, 2)), each run on its own: a run's held or non-finite sample
+    holds only that run's estimate."""
 
     signal_groups = ("d_hat", "d_hat_f")
 
-    def __init__(self, model, config: DobConfig = DobConfig()) -> None:
+    def __init__(self, model, config: DobConfig = DobConfig(), batch: int | None = None) -> None:
         if abs(model.dt - config.dt) > 1e-12:
             raise ParameterError("dt", "the observer's dt equals the nominal model's dt",
                                  (config.dt, model.dt))
+        self._lead = lead_shape(batch)
         self.model = model
         self.config = config
         self._a = config.pole
@@ -123,10 +127,12 @@ class DisturbanceObserver:
     def reset(self) -> None:
         """Forget the previous measurement, the commands sent and the estimate."""
         n = self.config.delay_steps + 1
-        self._sent: deque[np.ndarray] = deque([np.zeros(2)] * n, maxlen=n)
-        self._prev: np.ndarray | None = None
-        self.raw = np.zeros(2)
-        self.filtered = np.zeros(2)
+        joints = self._lead + (2,)
+        self._sent: deque[np.ndarray] = deque([np.zeros(joints)] * n, maxlen=n)
+        self._prev = np.zeros(self._lead + (4,))
+        self._seen = np.zeros(self._lead, dtype=bool)      # a previous measurement, per run
+        self.raw = np.zeros(joints)
+        self.filtered = np.zeros(joints)
 
     @property
     def applied(self) -> np.ndarray:
@@ -136,20 +142,24 @@ class DisturbanceObserver:
     def estimate(self, x_prev: np.ndarray, x: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
         """τ̂_d = (M_b(x_prev)/T)(q̇ − f_v(x_prev)) − u_applied [N·m]: the one-step estimate."""
         f, mb = self.model.terms(x_prev)
-        return mb @ ((x[2:] - f[2:]) / self.model.dt) - u_applied
+        return (mb @ ((x[..., 2:] - f[..., 2:]) / self.model.dt)[..., None])[..., 0] - u_applied
 
     def update(self, x: np.ndarray) -> np.ndarray:
         """Take the measurement y(k); returns the filtered estimate τ̃_d(k)."""
         x = np.array(x, dtype=float)
-        if not np.all(np.isfinite(x)):
+        finite = np.isfinite(x).all(axis=-1)
+        if not finite.any():
             return self.filtered
-        prev = self._prev
-        if prev is not None and not np.array_equal(x, prev):
-            raw = self.estimate(prev, x, self.applied)
-            if np.all(np.isfinite(raw)):
-                self.raw = raw
-                self.filtered = self._a * self.filtered + (1.0 - self._a) * raw
-        self._prev = x
+        new = finite & self._seen & (x != self._prev).any(axis=-1)
+        if new.any():
+            with np.errstate(invalid="ignore", over="ignore"):
+                raw = self.estimate(self._prev, x, self.applied)
+            take = (new & np.isfinite(raw).all(axis=-1))[..., None]
+            self.raw = np.where(take, raw, self.raw)
+            self.filtered = np.where(take, self._a * self.filtered + (1.0 - self._a) * raw,
+                                     self.filtered)
+        self._prev = np.where(finite[..., None], x, self._prev)
+        self._seen = self._seen | finite
         return self.filtered
 
     def push(self, u: np.ndarray) -> None:

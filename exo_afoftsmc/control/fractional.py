@@ -6,6 +6,7 @@ import math
 import numpy as np
 
 from exo_afoftsmc.base import validation as v
+from exo_afoftsmc.control.batch import lead_shape
 
 
 def gl_weights(order: float, count: int) -> np.ndarray:
@@ -40,18 +41,24 @@ class GLOperator:
 
     O(L) per step: the last L + 1 samples live in a doubled ring buffer, so the window is
     always one contiguous slice and the sum is one dot product with precomputed weights.
+
+    With ``batch`` = B the operator serves B independent runs: g is (B, ``channels``), the
+    buffer (B, channels, 2(L + 1)), and each run's sum is its own dot product (a stacked matmul,
+    the same product as the unbatched operator's), so a run's D^λ does not depend on the others.
     """
 
-    def __init__(self, order: float, dt: float, memory: int, channels: int = 2) -> None:
+    def __init__(self, order: float, dt: float, memory: int, channels: int = 2,
+                 batch: int | None = None) -> None:
         self.order = v.finite("lambda", order)
         self.dt = v.positive("dt", dt)
         self.memory = v.positive_int("memory", memory)
         self.channels = v.positive_int("channels", channels)
+        self.batch = batch
         n = self.memory + 1
         self._n = n
         self._w_rev = np.ascontiguousarray(gl_weights(self.order, n)[::-1])
         self._scale = self.dt ** (-self.order)
-        self._buf = np.zeros((channels, 2 * n))
+        self._buf = np.zeros(lead_shape(batch) + (channels, 2 * n))
         self._pos = 0
         self.k = 0
 
@@ -67,9 +74,9 @@ class GLOperator:
     def push(self, g: np.ndarray) -> np.ndarray:
         """Store g(k) and return D^λ g(k)."""
         n, p = self._n, self._pos
-        self._buf[:, p] = g
-        self._buf[:, p + n] = g
-        window = self._buf[:, p + 1:p + 1 + n]
+        self._buf[..., p] = g
+        self._buf[..., p + n] = g
+        window = self._buf[..., p + 1:p + 1 + n]
         self._pos = (p + 1) % n
         self.k += 1
         return self._scale * (window @ self._w_rev)
@@ -77,5 +84,5 @@ class GLOperator:
     def peek(self, g: np.ndarray) -> np.ndarray:
         """D^λ at k + 1 if g(k + 1) = ``g``, without storing it."""
         n, p = self._n, self._pos
-        window = self._buf[:, p + 1:p + n]
+        window = self._buf[..., p + 1:p + n]
         return self._scale * (window @ self._w_rev[:-1] + g * self._w_rev[-1])

@@ -14,6 +14,10 @@ Every command goes through the same chain, offline and in the node (same step sh
 
 Each event is counted per cause and joint. The safe torque (watchdogs, e-stop, bad input) is
 zero or a pure damping term −D q̇, also saturated.
+
+A filter built with ``batch`` = B serves B runs at once (one configuration): x (B, 4),
+u (B, 2), counts (B, 2) per cause, every stage elementwise, so a run's torque does not depend
+on the others.
 """
 from __future__ import annotations
 
@@ -25,6 +29,7 @@ import numpy as np
 from exo_afoftsmc.base import validation as v
 from exo_afoftsmc.base.errors import ParameterError
 from exo_afoftsmc.base.leg import SOFT_LOWER, SOFT_UPPER
+from exo_afoftsmc.control.batch import lead_shape
 
 SAFE_TORQUES = ("zero", "damping")
 CAUSES = ("non_finite", "rom_guard", "velocity_guard", "saturation", "rate_limit")
@@ -80,8 +85,10 @@ class SafetyConfig:
 class SafetyFilter:
     """``u_out = safety.step(x, u)``: the chain of the module docstring, with counters."""
 
-    def __init__(self, config: SafetyConfig = SafetyConfig()) -> None:
-        self.counts = {c: np.zeros(2, dtype=np.int64) for c in CAUSES}
+    def __init__(self, config: SafetyConfig = SafetyConfig(), batch: int | None = None) -> None:
+        self.batch = batch
+        self._shape = lead_shape(batch) + (2,)
+        self.counts = {c: np.zeros(self._shape, dtype=np.int64) for c in CAUSES}
         self.update_config(config)
         self.reset()
 
@@ -99,19 +106,19 @@ class SafetyFilter:
 
     def reset(self) -> None:
         """Forget the previous command (the rate limit starts from zero torque)."""
-        self.last = np.zeros(2)
+        self.last = np.zeros(self._shape)
 
     def safe(self, x: np.ndarray) -> np.ndarray:
         """The safe torque: zero, or −D q̇ (saturated); never non-finite."""
         if self.config.safe_torque == "zero":
-            return np.zeros(2)
-        dq = np.nan_to_num(np.asarray(x[2:], dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
+            return np.zeros(self._shape)
+        dq = np.nan_to_num(np.asarray(x, dtype=float)[..., 2:], nan=0.0, posinf=0.0, neginf=0.0)
         return np.clip(-self._ds * dq, -self._limit, self._limit)
 
     def _inside(self, x: np.ndarray, u: np.ndarray) -> bool:
         """True when no stage of the chain would change u (finite, no guard near, within the
         torque and rate limits): then the chain's output is u itself. Plain floats: for two
-        joints this costs a fraction of the array chain."""
+        joints this costs a fraction of the array chain. Unbatched filters only."""
         h = self.config.guard_horizon
         q0, q1, dq0, dq1 = x.tolist()
         last = self.last.tolist()
@@ -125,18 +132,19 @@ class SafetyFilter:
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         u = np.array(u, dtype=float)
-        if len(x) == 4 and self._inside(x, u):
+        if self.batch is None and len(x) == 4 and self._inside(x, u):
             self.last = u
             return u
         return self._chain(x, u)
 
     def _chain(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """The whole chain of the module docstring, in arrays, with its counters."""
+        """The whole chain of the module docstring, in arrays (batched or not), with its
+        counters."""
         bad = ~np.isfinite(u)
         if bad.any():
             self.counts["non_finite"] += bad
             u[bad] = self.safe(x)[bad]
-        q, dq = x[:2], x[2:]
+        q, dq = x[..., :2], x[..., 2:]
         pred = q + dq * self.config.guard_horizon
         over, under = np.maximum(pred - self._hi, 0.0), np.maximum(self._lo - pred, 0.0)
         push_up = np.minimum(u, -self._kg * over - self._dg * np.maximum(dq, 0.0))
@@ -172,7 +180,11 @@ class SafeController:
     the commands sent plus τ̃_d; u = safety(x, law(x̂, ref) − τ̃_d); the observer (and the
     predictor) are told the u actually sent. Its raw and filtered estimates are the extra
     signal groups ``d_hat`` and ``d_hat_f`` [N·m]. Without an observer the step and the signal
-    groups are exactly those of the law + filter (+ predictor)."""
+    groups are exactly those of the law + filter (+ predictor).
+
+    Batched parts (``batch`` = B, as ``config.build_controller(overrides, batch=B)`` builds
+    them) give a batched controller: x (B, 4), ``ref`` fields (B, 2), u (B, 2), and
+    :attr:`signals` (B, groups, 2)."""
 
     def __init__(self, law, safety: SafetyFilter, predictor=None, observer=None) -> None:
         self.law = law
@@ -182,7 +194,7 @@ class SafeController:
         self.name = law.name
         extra = () if observer is None else tuple(observer.signal_groups)
         self.signal_groups = tuple(law.signal_groups) + ("u_out",) + extra
-        self.signals = np.zeros((len(self.signal_groups), 2))
+        self.signals = np.zeros(law.signals.shape[:-2] + (len(self.signal_groups), 2))
 
     def __getattr__(self, name: str):
         return getattr(self.law, name)
@@ -203,11 +215,12 @@ class SafeController:
         if pred is not None:
             pred.push(u)
         n = len(self.law.signal_groups)
-        self.signals[:n] = self.law.signals
-        self.signals[n] = u
+        out = self.signals
+        out[..., :n, :] = self.law.signals
+        out[..., n, :] = u
         if obs is not None:
-            self.signals[n + 1] = obs.raw
-            self.signals[n + 2] = tau
+            out[..., n + 1, :] = obs.raw
+            out[..., n + 2, :] = tau
         return u
 
     def reset(self) -> None:

@@ -4,6 +4,10 @@ and FTSMC (eq 51-52), in the corrected notation of math.md §4-5.
 Every law has the same step shape, ``u = law.step(x, ref)``, with ``x = [q1, q2, q̇1, q̇2]``
 and ``ref`` a reference sample carrying x_d(k) and x_d(k+1). After each step, ``law.signals``
 holds its internals (one row per group in ``law.signal_groups``, one column per joint).
+
+A law built with ``batch`` = B steps B runs at once with one configuration: x (B, 4), the
+reference sample's fields (B, 2), u (B, 2), ``law.signals`` (B, groups, 2). Every operation
+is elementwise or a per-run 2×2 product, so a run's torque does not depend on the others.
 """
 from __future__ import annotations
 
@@ -16,6 +20,7 @@ import numpy as np
 from exo_afoftsmc.base import validation as v
 from exo_afoftsmc.base.dynamics import DiscreteModel
 from exo_afoftsmc.base.signals import RefSample
+from exo_afoftsmc.control.batch import lead_shape
 from exo_afoftsmc.control.fractional import GLOperator
 
 CONTROLLER_TYPES = ("afoftsmc", "csmc", "ftsmc")
@@ -28,6 +33,12 @@ EPSILON_FLOOR = 1e-12
 def sig(x: np.ndarray, power: float) -> np.ndarray:
     """sig^p(x) = |x|^p sgn(x)."""
     return np.sign(x) * np.abs(x) ** power
+
+
+def matvec(m: np.ndarray, vec: np.ndarray) -> np.ndarray:
+    """m v for m (..., 2, 2) and v (..., 2): one 2×2 product per run (for m (2, 2), v (2,)
+    the same numbers as ``m @ v``)."""
+    return (m @ vec[..., None])[..., 0]
 
 
 @dataclass(frozen=True)
@@ -154,32 +165,37 @@ class _DiscreteSmc:
     name: ClassVar[str]
     signal_groups: ClassVar[tuple[str, ...]]
 
-    def __init__(self, model: DiscreteModel, dt: float) -> None:
+    def __init__(self, model: DiscreteModel, dt: float, batch: int | None = None) -> None:
         if abs(model.dt - dt) > 1e-12:
             raise v.ParameterError("dt", "the law's dt equals the nominal model's dt",
                                    (dt, model.dt))
         self.model = model
         self.dt = dt
-        self.signals = np.zeros((len(self.signal_groups), 2))
+        self.batch = batch
+        self._lead = lead_shape(batch)
+        self.signals = np.zeros(self._lead + (len(self.signal_groups), 2))
 
     def reset(self) -> None:
         self.signals.fill(0.0)
 
     def _record(self, *rows: np.ndarray) -> None:
         """Store this step's internals, one row per group, in ``signal_groups`` order."""
-        self.signals[:] = rows
+        if self.batch is None:
+            self.signals[:] = rows
+        else:
+            self.signals[:] = np.stack(rows, axis=-2)
 
     def _errors(self, x: np.ndarray, ref: RefSample) -> tuple[np.ndarray, np.ndarray]:
         """(e1, e2): position and velocity errors x_d(k) − x(k)."""
-        e = ref.x_d - x
-        return e[:2], e[2:]
+        return ref.q - x[..., :2], ref.dq - x[..., 2:]
 
-    def _model_step(self, x: np.ndarray, ref: RefSample) -> tuple[np.ndarray, np.ndarray]:
-        """(x_d(k+1) − f(x(k)), M̂(q)/T) of the nominal model x(k+1) = f(x) + b u (eq 7-10):
-        what the torque must add to reach the reference next step, and the matrix it goes
-        through."""
+    def _model_step(self, x: np.ndarray, ref: RefSample
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q_d(k+1) − f_q, q̇_d(k+1) − f_q̇, M̂(q)/T) of the nominal model
+        x(k+1) = f(x) + b u (eq 7-10): what the torque must add to reach the reference next
+        step, and the matrix it goes through."""
         f, mb = self.model.terms(x)
-        return ref.x_d_next - f, mb / self.dt
+        return ref.q_next - f[..., :2], ref.dq_next - f[..., 2:], mb / self.dt
 
 
 class _GaoReaching(_DiscreteSmc):
@@ -188,8 +204,9 @@ class _GaoReaching(_DiscreteSmc):
 
     signal_groups = ("e1", "e2", "s", "u_eq", "u_sw", "u")
 
-    def __init__(self, config: CsmcConfig | FtsmcConfig, model: DiscreteModel) -> None:
-        super().__init__(model, config.dt)
+    def __init__(self, config: CsmcConfig | FtsmcConfig, model: DiscreteModel,
+                 batch: int | None = None) -> None:
+        super().__init__(model, config.dt, batch)
         self.update_config(config)
 
     def update_config(self, config: CsmcConfig | FtsmcConfig) -> None:
@@ -200,17 +217,18 @@ class _GaoReaching(_DiscreteSmc):
     def _reach(self, s: np.ndarray) -> np.ndarray:
         return -self.decay * s + self.eps * self.dt * np.sign(s)
 
-    def _terms(self, e1: np.ndarray, e2: np.ndarray, nxt: np.ndarray
+    def _terms(self, e1: np.ndarray, e2: np.ndarray, nq: np.ndarray, ndq: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(s, eq, reach) of this law, given the errors and x_d(k+1) − f(x(k))."""
+        """(s, eq, reach) of this law, given the errors and x_d(k+1) − f(x(k)) (its position
+        and velocity parts)."""
         raise NotImplementedError
 
     def step(self, x: np.ndarray, ref: RefSample) -> np.ndarray:
         e1, e2 = self._errors(x, ref)
-        nxt, inv_cb = self._model_step(x, ref)
-        s, eq, reach = self._terms(e1, e2, nxt)
-        u_eq = inv_cb @ eq
-        u_sw = inv_cb @ reach
+        nq, ndq, inv_cb = self._model_step(x, ref)
+        s, eq, reach = self._terms(e1, e2, nq, ndq)
+        u_eq = matvec(inv_cb, eq)
+        u_sw = matvec(inv_cb, reach)
         u = u_eq + u_sw
         self._record(e1, e2, s, u_eq, u_sw, u)
         return u
@@ -222,16 +240,17 @@ class Afoftsmc(_DiscreteSmc):
     name = "afoftsmc"
     signal_groups = ("e1", "e2", "s", "frac", "u_eq", "u_sw", "u", "P")
 
-    def __init__(self, config: AfoftsmcConfig, model: DiscreteModel) -> None:
-        super().__init__(model, config.dt)
-        self.gl = GLOperator(config.lam, config.dt, config.memory)
+    def __init__(self, config: AfoftsmcConfig, model: DiscreteModel,
+                 batch: int | None = None) -> None:
+        super().__init__(model, config.dt, batch)
+        self.gl = GLOperator(config.lam, config.dt, config.memory, batch=batch)
         self._ms: np.ndarray | None = None          # running mean of s² (epsilon_scale)
         self.update_config(config)
 
     def update_config(self, config: AfoftsmcConfig) -> None:
         """New gains from the next step on; a new λ or L restarts the fractional memory."""
         if (config.lam, config.memory, config.dt) != (self.gl.order, self.gl.memory, self.gl.dt):
-            self.gl = GLOperator(config.lam, config.dt, config.memory)
+            self.gl = GLOperator(config.lam, config.dt, config.memory, batch=self.batch)
         self.config = config
         self.c1 = np.array(config.c1)
         self.c2 = np.array(config.c2)
@@ -248,9 +267,9 @@ class Afoftsmc(_DiscreteSmc):
         """ε used at the last step, per joint: the fixed ε, or epsilon_scale · RMS(s)."""
         cfg = self.config
         if cfg.epsilon_scale > 0.0:
-            ms = np.zeros(2) if self._ms is None else self._ms
+            ms = np.zeros(self._lead + (2,)) if self._ms is None else self._ms
             return cfg.epsilon_scale * np.sqrt(np.maximum(ms, EPSILON_FLOOR ** 2))
-        return np.full(2, cfg.epsilon)
+        return np.full(self._lead + (2,), cfg.epsilon)
 
     def _track_rms(self, s: np.ndarray) -> None:
         """S(k) = b S(k−1) + (1 − b) s², S(0) = s(0)²: kept at every step (also with
@@ -281,17 +300,17 @@ class Afoftsmc(_DiscreteSmc):
     def step(self, x: np.ndarray, ref: RefSample) -> np.ndarray:
         e1, e2 = self._errors(x, ref)
         s, frac = self.surface(e1, e2)
-        nxt, inv_c1b = self._model_step(x, ref)
+        nq, ndq, inv_c1b = self._model_step(x, ref)
         frac_eq = frac
         if self.config.predict_fractional:
-            frac_eq = self.gl.peek(sig(nxt[:2], self.config.beta))
-        u_eq = inv_c1b @ (self.c1 * nxt[:2] + nxt[2:] + self.c2 * frac_eq)
+            frac_eq = self.gl.peek(sig(nq, self.config.beta))
+        u_eq = matvec(inv_c1b, self.c1 * nq + ndq + self.c2 * frac_eq)
         self._track_rms(s)
         if self.config.epsilon_scale > 0.0:
             reach, p = self.reaching(s, self.epsilon_now)
         else:
             reach, p = self.reaching(s)
-        u_sw = -(inv_c1b @ reach)
+        u_sw = -matvec(inv_c1b, reach)
         u = u_eq + u_sw
         self._record(e1, e2, s, frac, u_eq, u_sw, u, p)
         return u
@@ -306,10 +325,10 @@ class Csmc(_GaoReaching):
         super().update_config(config)
         self.c = np.array(config.c)
 
-    def _terms(self, e1: np.ndarray, e2: np.ndarray, nxt: np.ndarray
+    def _terms(self, e1: np.ndarray, e2: np.ndarray, nq: np.ndarray, ndq: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         s = self.c * e1 + e2
-        return s, self.c * nxt[:2] + nxt[2:], self._reach(s)
+        return s, self.c * nq + ndq, self._reach(s)
 
 
 class Ftsmc(_GaoReaching):
@@ -322,15 +341,15 @@ class Ftsmc(_GaoReaching):
         self.c1 = np.array(config.c1)
         self.c2 = np.array(config.c2)
 
-    def _terms(self, e1: np.ndarray, e2: np.ndarray, nxt: np.ndarray
+    def _terms(self, e1: np.ndarray, e2: np.ndarray, nq: np.ndarray, ndq: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         cfg = self.config
         terminal = self.c2 * sig(e1, cfg.alpha)
         s = self.c1 * e1 + e2 + terminal
         reach = self._reach(s)
         if cfg.literal_eq51:
-            return s, self.c1 * nxt[:2] + nxt[2:], reach - self.c2 * sig(s, cfg.alpha)
-        return s, self.c1 * nxt[:2] + nxt[2:] + terminal, reach
+            return s, self.c1 * nq + ndq, reach - self.c2 * sig(s, cfg.alpha)
+        return s, self.c1 * nq + ndq + terminal, reach
 
 
 @dataclass(frozen=True)
@@ -342,10 +361,12 @@ class LawConfigs:
     ftsmc: FtsmcConfig = field(default_factory=FtsmcConfig)
 
 
-def make_law(kind: str, model: DiscreteModel, configs: LawConfigs = LawConfigs()) -> ControlLaw:
+def make_law(kind: str, model: DiscreteModel, configs: LawConfigs = LawConfigs(),
+             batch: int | None = None) -> ControlLaw:
+    """The law named ``kind``; ``batch`` = B: one law stepping B runs (module docstring)."""
     v.one_of("controller_type", kind, CONTROLLER_TYPES)
     if kind == "afoftsmc":
-        return Afoftsmc(configs.afoftsmc, model)
+        return Afoftsmc(configs.afoftsmc, model, batch)
     if kind == "csmc":
-        return Csmc(configs.csmc, model)
-    return Ftsmc(configs.ftsmc, model)
+        return Csmc(configs.csmc, model, batch)
+    return Ftsmc(configs.ftsmc, model, batch)

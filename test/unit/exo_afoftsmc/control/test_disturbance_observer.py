@@ -174,7 +174,9 @@ def test_safe_controller_subtracts_the_filtered_estimate_and_publishes_it(model)
         x = euler_step(x, u + TAU_D)
     assert np.all(np.abs(ctl.observer.filtered) > 0.5 * np.abs(TAU_D))
     ctl.reset()
-    assert np.all(ctl.observer.filtered == 0.0) and ctl.observer._prev is None
+    assert np.all(ctl.observer.filtered == 0.0)
+    assert np.all(ctl.observer.update(x + 0.1) == 0.0)      # no previous measurement: no estimate
+    assert np.all(ctl.observer.raw == 0.0)
 
 
 def test_prediction_with_the_estimate_adds_it_to_every_queued_command(model):
