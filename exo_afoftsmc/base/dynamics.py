@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from types import SimpleNamespace
+from typing import Sequence
 
 import numpy as np
 
@@ -86,12 +88,88 @@ def _with_rod(m: float, lc: float, inertia: float, rod_mass: float,
     return total, com, i_total
 
 
+class _Floats:
+    """One state as Python floats (math.sin): the nodes' fast path."""
+
+    sin = staticmethod(math.sin)
+    cos = staticmethod(math.cos)
+
+    @staticmethod
+    def columns(x) -> list[float]:
+        return np.asarray(x, dtype=float).tolist()
+
+    @staticmethod
+    def stack(*columns: float) -> np.ndarray:
+        return np.array(columns)
+
+    @staticmethod
+    def matrix(m11: float, m12: float, m22: float) -> np.ndarray:
+        return np.array([[m11, m12], [m12, m22]])
+
+    @staticmethod
+    def select(condition: bool, a: float, b: float) -> float:
+        return a if condition else b
+
+
+class _Arrays:
+    """A batch of states along leading axes (numpy, elementwise: no reduction across runs)."""
+
+    sin = np.sin
+    cos = np.cos
+
+    @staticmethod
+    def columns(x) -> list[np.ndarray]:
+        x = np.asarray(x, dtype=float)
+        return [x[..., i] for i in range(x.shape[-1])]
+
+    @staticmethod
+    def stack(*columns: np.ndarray) -> np.ndarray:
+        return np.stack(np.broadcast_arrays(*columns), axis=-1)
+
+    @staticmethod
+    def matrix(m11: np.ndarray, m12: np.ndarray, m22: np.ndarray) -> np.ndarray:
+        m11, m12, m22 = np.broadcast_arrays(m11, m12, m22)
+        return np.stack((np.stack((m11, m12), axis=-1), np.stack((m12, m22), axis=-1)), axis=-2)
+
+    select = staticmethod(np.where)
+
+
+def _kind(x: np.ndarray):
+    """:class:`_Floats` for one state (4,), :class:`_Arrays` for a batch (..., 4)."""
+    return _Floats if (x.ndim if isinstance(x, np.ndarray) else np.ndim(x)) == 1 else _Arrays
+
+
 class LegDynamics:
-    """M(q) q̈ + C(q, q̇) q̇ + G(q) + B q̇ + K q = τ (eq 3, the model terms of math.md §1)."""
+    """M(q) q̈ + C(q, q̇) q̇ + G(q) + B q̇ + K q = τ (eq 3, the model terms of math.md §1).
+
+    Built from one :class:`LegParams` its coefficients are floats and its methods take one
+    state; :meth:`batch` builds it from one LegParams per run, with coefficients of shape (B,),
+    and :meth:`acceleration` / :meth:`rk4_step` then take (B,) operands / (B, 4) states: the
+    same formulas, on numpy arrays.
+    """
 
     def __init__(self, params: LegParams) -> None:
-        p = params
-        self.params = p
+        self.params = params
+        self._set_coefficients(params, _Floats)
+
+    @classmethod
+    def batch(cls, params: Sequence[LegParams]) -> "LegDynamics":
+        """The legs of B runs, one :class:`LegParams` each, integrated together."""
+        params = tuple(params)
+        if not params or not all(isinstance(p, LegParams) for p in params):
+            raise v.ParameterError("params", "a non-empty sequence of LegParams", params)
+        leg = cls.__new__(cls)
+        leg.params = params
+        fields = {name: np.array([getattr(p, name) for p in params], dtype=float)
+                  for name in ("m1", "l1", "lc1", "I1", "m2", "l2", "lc2", "I2", "g")}
+        damping = np.array([p.damping for p in params], dtype=float)
+        stiffness = np.array([p.stiffness for p in params], dtype=float)
+        stacked = SimpleNamespace(**fields, damping=(damping[:, 0], damping[:, 1]),
+                                  stiffness=(stiffness[:, 0], stiffness[:, 1]))
+        leg._set_coefficients(stacked, _Arrays)
+        return leg
+
+    def _set_coefficients(self, p, kind) -> None:
         self.a = p.I1 + p.m1 * p.lc1 ** 2 + p.m2 * p.l1 ** 2
         self.b = p.m2 * p.l1 * p.lc2
         self.d = p.I2 + p.m2 * p.lc2 ** 2
@@ -99,10 +177,17 @@ class LegDynamics:
         self.g2 = p.g * p.m2 * p.lc2
         self.damping = p.damping
         self.stiffness = p.stiffness
+        self._kind = kind
+        self._sin, self._cos = kind.sin, kind.cos
 
-    def mass_terms(self, q2: float) -> tuple[float, float, float]:
-        """(M11, M12, M22) of the symmetric inertia matrix M(q)."""
-        bc = self.b * math.cos(q2)
+    @property
+    def size(self) -> int | None:
+        """B for a batch of legs, None for one leg."""
+        return None if self._kind is _Floats else len(self.params)
+
+    def mass_terms(self, q2, cos=math.cos) -> tuple:
+        """(M11, M12, M22) of the symmetric inertia matrix M(q) (``cos``: np.cos for arrays)."""
+        bc = self.b * cos(q2)
         return self.a + self.d + 2.0 * bc, -(self.d + bc), self.d
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
@@ -114,15 +199,15 @@ class LegDynamics:
         h = self.b * math.sin(float(q[1]))
         return h * np.array([[-dq[1], dq[1] - dq[0]], [dq[0], 0.0]])
 
-    def coriolis_terms(self, q2: float, dq1: float, dq2: float) -> tuple[float, float]:
-        """C(q, q̇) q̇ as two scalars."""
-        h = self.b * math.sin(q2)
+    def coriolis_terms(self, q2, dq1, dq2, sin=math.sin) -> tuple:
+        """C(q, q̇) q̇ as two scalars (or arrays, with ``sin`` = np.sin)."""
+        h = self.b * sin(q2)
         return h * (dq2 * dq2 - 2.0 * dq1 * dq2), h * dq1 * dq1
 
-    def gravity_terms(self, q1: float, q2: float) -> tuple[float, float]:
+    def gravity_terms(self, q1, q2, sin=math.sin) -> tuple:
         """G(q) = ∂V/∂q."""
-        s12 = self.g2 * math.sin(q1 - q2)
-        return self.g1 * math.sin(q1) + s12, -s12
+        s12 = self.g2 * sin(q1 - q2)
+        return self.g1 * sin(q1) + s12, -s12
 
     def gravity(self, q: np.ndarray) -> np.ndarray:
         return np.array(self.gravity_terms(float(q[0]), float(q[1])))
@@ -136,20 +221,19 @@ class LegDynamics:
     def energy(self, x: np.ndarray) -> float:
         return self.kinetic(x[:2], x[2:]) + self.potential(x[:2])
 
-    def acceleration(self, q1: float, q2: float, dq1: float, dq2: float,
-                     tau1: float, tau2: float) -> tuple[float, float]:
-        """q̈ = M⁻¹ (τ − C q̇ − G − B q̇ − K q), scalar arithmetic for the integrator.
+    def acceleration(self, q1, q2, dq1, dq2, tau1, tau2) -> tuple:
+        """q̈ = M⁻¹ (τ − C q̇ − G − B q̇ − K q), floats for one leg, (B,) arrays for a batch.
 
         The RK4 plant evaluates this 4 × ``substeps`` times per period, so the terms of
         :meth:`mass_terms`, :meth:`coriolis_terms` and :meth:`gravity_terms` are written out
         here, in the same operations (results bit-identical to calling them).
         """
-        b, d = self.b, self.d
-        bc, h = b * math.cos(q2), b * math.sin(q2)
+        b, d, sin = self.b, self.d, self._sin
+        bc, h = b * self._cos(q2), b * sin(q2)
         m11, m12, m22 = self.a + d + 2.0 * bc, -(d + bc), d              # M(q)
         c1, c2 = h * (dq2 * dq2 - 2.0 * dq1 * dq2), h * dq1 * dq1        # C(q, q̇) q̇
-        s12 = self.g2 * math.sin(q1 - q2)
-        g1, g2 = self.g1 * math.sin(q1) + s12, -s12                       # G(q)
+        s12 = self.g2 * sin(q1 - q2)
+        g1, g2 = self.g1 * sin(q1) + s12, -s12                            # G(q)
         (b1, b2), (k1, k2) = self.damping, self.stiffness
         r1 = tau1 - c1 - g1 - b1 * dq1 - k1 * q1
         r2 = tau2 - c2 - g2 - b2 * dq2 - k2 * q2
@@ -157,9 +241,13 @@ class LegDynamics:
         return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
 
     def rk4_step(self, x: np.ndarray, tau: np.ndarray, dt: float, substeps: int) -> np.ndarray:
-        """Integrate the continuous model over ``dt`` with τ held, RK4 with ``substeps``."""
-        q1, q2, w1, w2 = np.asarray(x, dtype=float).tolist()
-        t1, t2 = np.asarray(tau, dtype=float).tolist()
+        """Integrate the continuous model over ``dt`` with τ held, RK4 with ``substeps``.
+
+        One leg: ``x`` (4,), ``tau`` (2,); a batch: ``x`` (B, 4), ``tau`` (B, 2), each row
+        integrated exactly as the one-leg call would (elementwise)."""
+        kind = self._kind
+        q1, q2, w1, w2 = kind.columns(x)
+        t1, t2 = kind.columns(tau)
         h = dt / substeps
         half, sixth = 0.5 * h, h / 6.0
         acc = self.acceleration
@@ -171,11 +259,11 @@ class LegDynamics:
             a3, b3 = acc(q1 + half * k2q1, q2 + half * k2q2, k3q1, k3q2, t1, t2)
             k4q1, k4q2 = w1 + h * a3, w2 + h * b3
             a4, b4 = acc(q1 + h * k3q1, q2 + h * k3q2, k4q1, k4q2, t1, t2)
-            q1 += sixth * (w1 + 2.0 * k2q1 + 2.0 * k3q1 + k4q1)
-            q2 += sixth * (w2 + 2.0 * k2q2 + 2.0 * k3q2 + k4q2)
-            w1 += sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            w2 += sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-        return np.array([q1, q2, w1, w2])
+            q1 = q1 + sixth * (w1 + 2.0 * k2q1 + 2.0 * k3q1 + k4q1)
+            q2 = q2 + sixth * (w2 + 2.0 * k2q2 + 2.0 * k3q2 + k4q2)
+            w1 = w1 + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            w2 = w2 + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        return kind.stack(q1, q2, w1, w2)
 
 
 DISCRETIZATIONS = ("euler", "lagrangian")
@@ -209,63 +297,70 @@ class DiscreteModel:
         self._terms = self._euler if config.method == "euler" else self._lagrangian
 
     def terms(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return self._terms(x)
+        """(f(k), M_b(k)) at x(k): f (4,) and M_b (2, 2) for one state x (4,); f (..., 4) and
+        M_b (..., 2, 2) for a batch x (..., 4), each row as its one-state call."""
+        kind = _kind(x)
+        p1, p2, w1, w2, mb = self._terms(kind.columns(x), kind)
+        return kind.stack(p1, p2, w1, w2), kind.matrix(*mb)
 
     def predict(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """x(k+1) of the nominal model without disturbance (eq 8 with d = 0); M_b⁻¹ u of the
-        symmetric 2×2 M_b written out (a tenth of a LAPACK solve's time, per predicted period)."""
-        f, mb = self.terms(x)
-        (m11, m12), (_, m22) = mb.tolist()
-        u1, u2 = float(u[0]), float(u[1])
+        symmetric 2×2 M_b written out (a tenth of a LAPACK solve's time, per predicted period).
+        One state x (4,), u (2,), or a batch x (..., 4), u (..., 2)."""
+        kind = _kind(x)
+        p1, p2, w1, w2, (m11, m12, m22) = self._terms(kind.columns(x), kind)
+        u1, u2 = kind.columns(u)
         scale = self.dt / (m11 * m22 - m12 * m12)
-        f[2] += scale * (m22 * u1 - m12 * u2)
-        f[3] += scale * (m11 * u2 - m12 * u1)
-        return f
+        return kind.stack(p1, p2, w1 + scale * (m22 * u1 - m12 * u2),
+                          w2 + scale * (m11 * u2 - m12 * u1))
 
-    def _euler(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _euler(self, x: list, kind) -> tuple:
         """Explicit Euler: f = [q + T q̇; q̇ − T M⁻¹(C q̇ + G)], M_b = M(q)."""
-        q1, q2, w1, w2 = np.asarray(x, dtype=float).tolist()
+        q1, q2, w1, w2 = x
         T = self.dt
         dyn = self.dyn
-        m11, m12, m22 = dyn.mass_terms(q2)
-        c1, c2 = dyn.coriolis_terms(q2, w1, w2)
-        g1, g2 = dyn.gravity_terms(q1, q2)
+        m11, m12, m22 = dyn.mass_terms(q2, kind.cos)
+        c1, c2 = dyn.coriolis_terms(q2, w1, w2, kind.sin)
+        g1, g2 = dyn.gravity_terms(q1, q2, kind.sin)
         r1, r2 = c1 + g1, c2 + g2
         det = m11 * m22 - m12 * m12
-        f = np.array([q1 + T * w1, q2 + T * w2,
-                      w1 - T * (m22 * r1 - m12 * r2) / det,
-                      w2 - T * (m11 * r2 - m12 * r1) / det])
-        return f, np.array([[m11, m12], [m12, m22]])
+        return (q1 + T * w1, q2 + T * w2, w1 - T * (m22 * r1 - m12 * r2) / det,
+                w2 - T * (m11 * r2 - m12 * r1) / det, (m11, m12, m22))
 
-    def _lagrangian(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Neuman–Tourassis discrete Lagrangian form (eq 5-7 as math.md §2 writes them)."""
-        q1, q2, w1, w2 = np.asarray(x, dtype=float).tolist()
+    def _lagrangian(self, x: list, kind) -> tuple:
+        """Neuman–Tourassis discrete Lagrangian form (eq 5-7 as math.md §2 writes them).
+
+        Each difference quotient falls back to its derivative where its step is below
+        ``_DIFF_EPS``, per element for a batch (both branches evaluated, one selected)."""
+        q1, q2, w1, w2 = x
         T = self.dt
         dyn = self.dyn
         p1, p2 = q1 + T * w1, q2 + T * w2
-        m11, m12, m22 = dyn.mass_terms(q2)
-        n11, n12, n22 = dyn.mass_terms(p2)
+        m11, m12, m22 = dyn.mass_terms(q2, kind.cos)
+        n11, n12, n22 = dyn.mass_terms(p2, kind.cos)
         dq2 = p2 - q2
-        if abs(dq2) > self._DIFF_EPS:
-            d11, d12, d22 = ((n11 - m11) / dq2, (n12 - m12) / dq2, (n22 - m22) / dq2)
-        else:
-            sb = dyn.b * math.sin(q2)
-            d11, d12, d22 = -2.0 * sb, sb, 0.0
+        big = abs(dq2) > self._DIFF_EPS
+        step = kind.select(big, dq2, 1.0)
+        sb = dyn.b * kind.sin(q2)
+        d11 = kind.select(big, (n11 - m11) / step, -2.0 * sb)
+        d12 = kind.select(big, (n12 - m12) / step, sb)
+        d22 = kind.select(big, (n22 - m22) / step, 0.0)
         kappa2 = 0.5 * (d11 * w1 * w1 + 2.0 * d12 * w1 * w2 + d22 * w2 * w2)
-        gd1 = self._discrete_gradient(lambda a: self._potential(a, q2), q1, p1,
-                                      dyn.gravity_terms(q1, q2)[0])
-        gd2 = self._discrete_gradient(lambda b: self._potential(p1, b), q2, p2,
-                                      dyn.gravity_terms(p1, q2)[1])
+        v_mid = self._potential(p1, q2, kind)
+        gd1 = self._discrete_gradient(kind, self._potential(q1, q2, kind), v_mid, q1, p1,
+                                      dyn.gravity_terms(q1, q2, kind.sin)[0])
+        gd2 = self._discrete_gradient(kind, v_mid, self._potential(p1, p2, kind), q2, p2,
+                                      dyn.gravity_terms(p1, q2, kind.sin)[1])
         h1 = m11 * w1 + m12 * w2 - T * gd1
         h2 = m12 * w1 + m22 * w2 + T * kappa2 - T * gd2
         det = n11 * n22 - n12 * n12
-        f = np.array([p1, p2, (n22 * h1 - n12 * h2) / det, (n11 * h2 - n12 * h1) / det])
-        return f, np.array([[n11, n12], [n12, n22]])
+        return (p1, p2, (n22 * h1 - n12 * h2) / det, (n11 * h2 - n12 * h1) / det,
+                (n11, n12, n22))
 
-    def _potential(self, q1: float, q2: float) -> float:
-        return -(self.dyn.g1 * math.cos(q1) + self.dyn.g2 * math.cos(q1 - q2))
+    def _potential(self, q1, q2, kind):
+        return -(self.dyn.g1 * kind.cos(q1) + self.dyn.g2 * kind.cos(q1 - q2))
 
-    def _discrete_gradient(self, fn, a: float, b: float, analytic: float) -> float:
-        if abs(b - a) > self._DIFF_EPS:
-            return (fn(b) - fn(a)) / (b - a)
-        return analytic
+    def _discrete_gradient(self, kind, va, vb, a, b, analytic):
+        """(V(b) − V(a)) / (b − a), or ``analytic`` where |b − a| <= ``_DIFF_EPS``."""
+        big = abs(b - a) > self._DIFF_EPS
+        return kind.select(big, (vb - va) / kind.select(big, b - a, 1.0), analytic)

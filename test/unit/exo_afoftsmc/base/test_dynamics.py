@@ -171,3 +171,67 @@ def test_bad_discretization_refused():
         DiscreteModelConfig(method="rk4")
     with pytest.raises(ParameterError, match="dt"):
         DiscreteModelConfig(dt=0.0)
+
+
+def batch_states(n=400):
+    """Random states, with rows whose velocities make the Lagrangian form's difference quotients
+    fall back to derivatives (|T q̇| <= 1e-9) next to rows that take the quotients."""
+    q, dq = random_states(n)
+    x = np.column_stack((q, dq))
+    x[::5, 3] = 0.0
+    x[1::7, 2] = 1e-9
+    x[2::9, 2:] = 0.0
+    x[3::11, 3] = -2e-7
+    return x
+
+
+#: numpy's sin/cos give libm's bits here, so batch rows are bit-identical to one-state calls.
+SAME_TRIG = all(np.sin(a) == math.sin(a) and np.cos(a) == math.cos(a)
+                for a in np.linspace(-7.0, 7.0, 1001))
+
+
+@pytest.mark.parametrize("method", ["euler", "lagrangian"])
+def test_batch_terms_and_predict_are_the_one_state_calls_row_by_row(method):
+    model = DiscreteModel(DiscreteModelConfig(dt=0.001, method=method))
+    x = batch_states()
+    u = RNG.uniform(-40, 40, (len(x), 2))
+    f, mb = model.terms(x)
+    pred = model.predict(x, u)
+    assert f.shape == (len(x), 4) and mb.shape == (len(x), 2, 2) and pred.shape == (len(x), 4)
+    one = [model.terms(row) for row in x]
+    np.testing.assert_allclose(f, [t[0] for t in one], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(mb, [t[1] for t in one], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(pred, [model.predict(a, b) for a, b in zip(x, u)], rtol=0,
+                               atol=1e-12)
+    if SAME_TRIG:
+        assert np.array_equal(f, [t[0] for t in one])
+        assert np.array_equal(mb, [t[1] for t in one])
+        assert np.array_equal(pred, [model.predict(a, b) for a, b in zip(x, u)])
+
+
+def test_each_lagrangian_row_takes_its_own_difference_quotient_branch():
+    """Row 0 has q̇2 = 0 (the M difference quotient falls back to ∂M/∂q2 = [-2b sin q2, b sin q2,
+    0]), row 1 a q̇2 that takes the quotient: in one batch each matches its one-state call, and
+    the fallback rows match the quotient's limit (a tiny step above the threshold: a wrong
+    fallback, e.g. ∂M/∂q2 = 0, would be off by ~3e-4)."""
+    model = DiscreteModel(DiscreteModelConfig(dt=0.001, method="lagrangian"))
+    x = np.array([[0.4, 0.9, 1.5, 0.0], [0.4, 0.9, 1.5, 2.0], [0.4, 0.9, 0.0, 0.0]])
+    f, mb = model.terms(x)
+    for i in range(3):
+        np.testing.assert_allclose(f[i], model.terms(x[i])[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(mb[i], model.terms(x[i])[1], rtol=0, atol=1e-12)
+    near = model.terms(np.array([[0.4, 0.9, 1.5, 2e-6], [0.4, 0.9, 2e-6, 2e-6]]))[0]
+    np.testing.assert_allclose(f[0], near[0], atol=1e-5)    # the velocities differ by 2e-6
+    np.testing.assert_allclose(f[2], near[1], atol=1e-5)
+    assert np.all(np.isfinite(f))
+
+
+@pytest.mark.parametrize("method", ["euler", "lagrangian"])
+def test_a_batch_row_does_not_depend_on_its_companions(method):
+    model = DiscreteModel(DiscreteModelConfig(dt=0.001, method=method))
+    x = batch_states(64)
+    u = RNG.uniform(-40, 40, (64, 2))
+    full = model.predict(x, u)
+    for lo, hi in ((0, 1), (5, 8), (13, 50), (63, 64)):
+        assert np.array_equal(model.predict(x[lo:hi], u[lo:hi]), full[lo:hi])
+    assert np.array_equal(model.predict(x[::-1], u[::-1])[::-1], full)
