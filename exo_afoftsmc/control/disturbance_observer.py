@@ -60,7 +60,7 @@ import numpy as np
 
 from exo_afoftsmc.base import validation as v
 from exo_afoftsmc.base.errors import ParameterError
-from exo_afoftsmc.control.batch import lead_shape
+from exo_afoftsmc.control.batch import lead_shape, matvec
 
 DISTURBANCE_OBSERVERS = ("none", "dob")
 
@@ -142,7 +142,7 @@ class DisturbanceObserver:
     def estimate(self, x_prev: np.ndarray, x: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
         """τ̂_d = (M_b(x_prev)/T)(q̇ − f_v(x_prev)) − u_applied [N·m]: the one-step estimate."""
         f, mb = self.model.terms(x_prev)
-        return (mb @ ((x[..., 2:] - f[..., 2:]) / self.model.dt)[..., None])[..., 0] - u_applied
+        return matvec(mb, (x[..., 2:] - f[..., 2:]) / self.model.dt) - u_applied
 
     def update(self, x: np.ndarray) -> np.ndarray:
         """Take the measurement y(k); returns the filtered estimate τ̃_d(k)."""

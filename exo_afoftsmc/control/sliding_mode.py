@@ -20,7 +20,7 @@ import numpy as np
 from exo_afoftsmc.base import validation as v
 from exo_afoftsmc.base.dynamics import DiscreteModel
 from exo_afoftsmc.base.signals import RefSample
-from exo_afoftsmc.control.batch import lead_shape
+from exo_afoftsmc.control.batch import lead_shape, matvec
 from exo_afoftsmc.control.fractional import GLOperator
 
 CONTROLLER_TYPES = ("afoftsmc", "csmc", "ftsmc")
@@ -33,12 +33,6 @@ EPSILON_FLOOR = 1e-12
 def sig(x: np.ndarray, power: float) -> np.ndarray:
     """sig^p(x) = |x|^p sgn(x)."""
     return np.sign(x) * np.abs(x) ** power
-
-
-def matvec(m: np.ndarray, vec: np.ndarray) -> np.ndarray:
-    """m v for m (..., 2, 2) and v (..., 2): one 2×2 product per run (for m (2, 2), v (2,)
-    the same numbers as ``m @ v``)."""
-    return (m @ vec[..., None])[..., 0]
 
 
 @dataclass(frozen=True)
