@@ -43,3 +43,25 @@ class Disturbance:
         if kind == "sin_t":
             return self._amp * math.sin(self.config.omega * t)
         return self._amp.copy()
+
+
+class BatchDisturbance:
+    """τ_d of B runs, one :class:`DisturbanceConfig` each: ``at(k, t)`` with t (B,) [s] gives
+    (B, 2), row b what ``Disturbance(configs[b]).at(k, t[b])`` gives (elementwise)."""
+
+    def __init__(self, configs) -> None:
+        self.configs = tuple(configs)
+        kinds = np.array([c.kind for c in self.configs])
+        self._sin_k = kinds == "sin_k"
+        self._sin_t = kinds == "sin_t"
+        self._fixed = (kinds == "constant").astype(float)
+        self._omega = np.array([c.omega for c in self.configs])
+        self._amp = np.array([(0.0, 0.0) if c.kind == "none" else c.amplitude
+                              for c in self.configs], dtype=float)
+        self._any_t = bool(self._sin_t.any())
+
+    def at(self, k: int, t: np.ndarray) -> np.ndarray:
+        factor = np.where(self._sin_k, math.sin(k), self._fixed)
+        if self._any_t:
+            factor = np.where(self._sin_t, np.sin(self._omega * t), factor)
+        return self._amp * factor[:, None]

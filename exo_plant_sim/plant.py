@@ -47,36 +47,62 @@ def check_limits(torque_limit, joint_lower, joint_upper) -> None:
 
 class Limits:
     """Actuator saturation and hard joint stops, with their counters: the part of a plant that
-    is the same whatever integrates the leg."""
+    is the same whatever integrates the leg. Limits of one leg are (2,) (counters (2,)); of B
+    legs (B, 2) (counters (B, 2)), each row applied to that leg's torque and state."""
 
     def __init__(self, torque_limit, joint_lower, joint_upper) -> None:
         self._limit = np.asarray(torque_limit, dtype=float)
         self._lo = np.asarray(joint_lower, dtype=float)
         self._hi = np.asarray(joint_upper, dtype=float)
-        self.saturation_count = np.zeros(2, dtype=int)
-        self.limit_count = np.zeros(2, dtype=int)
+        self.saturation_count = np.zeros(self._limit.shape, dtype=int)
+        self.limit_count = np.zeros(self._limit.shape, dtype=int)
 
     def saturate(self, u: np.ndarray) -> np.ndarray:
         """The torque the actuator applies; InputError for anything but 2 finite numbers."""
-        u = np.asarray(u, dtype=float)
-        if u.shape != (2,) or not np.all(np.isfinite(u)):
-            raise InputError("plant", f"torque must be 2 finite numbers, got {u.tolist()}")
+        return self.clip(check_torque(u))
+
+    def clip(self, u: np.ndarray) -> np.ndarray:
+        """``u`` (checked, finite) clipped to the torque limit, the clipped entries counted."""
         clipped = np.clip(u, -self._limit, self._limit)
         self.saturation_count += clipped != u
         return clipped
 
     def stop(self, x: np.ndarray) -> np.ndarray | None:
-        """``x`` clipped at the stops (velocity into a stop zeroed), or None if inside them."""
-        q = x[:2]
+        """``x`` clipped at the stops (velocity into a stop zeroed), or None if inside them
+        (for B legs: None if all are inside; a NaN state is inside, and not counted)."""
+        q = x[..., :2]
         below, above = q < self._lo, q > self._hi
         if not (below.any() or above.any()):
             return None
         self.limit_count += below | above
         x = x.copy()
-        x[:2] = np.clip(q, self._lo, self._hi)
-        outward = (below & (x[2:] < 0)) | (above & (x[2:] > 0))
-        x[2:][outward] = 0.0
+        x[..., :2] = np.clip(q, self._lo, self._hi)
+        outward = (below & (x[..., 2:] < 0)) | (above & (x[..., 2:] > 0))
+        x[..., 2:][outward] = 0.0
         return x
+
+
+def check_torque(u) -> np.ndarray:
+    """``u`` as 2 floats; InputError (naming the plant) unless they are 2 finite numbers."""
+    u = np.asarray(u, dtype=float)
+    if u.shape != (2,) or not np.all(np.isfinite(u)):
+        raise InputError("plant", f"torque must be 2 finite numbers, got {u.tolist()}")
+    return u
+
+
+def integrate(dyn: LegDynamics, x: np.ndarray, applied: np.ndarray, tau: np.ndarray,
+              config: PlantConfig, k: int) -> np.ndarray:
+    """One period of RK4 from ``x`` with ``tau`` (the ``applied`` torque plus the disturbance)
+    held; SimulationError naming step ``k``, the state and the torque if it leaves the floats."""
+    try:
+        x = dyn.rk4_step(x, tau, config.dt, config.substeps)
+    except (ValueError, OverflowError, ZeroDivisionError) as exc:
+        raise SimulationError(f"simulation diverged at step {k} ({exc}; state "
+                              f"{x.tolist()}, torque {applied.tolist()})") from None
+    if not np.all(np.isfinite(x)):
+        raise SimulationError(f"simulation diverged at step {k} (state {x.tolist()} "
+                              f"after torque {applied.tolist()})")
+    return x
 
 
 class PlantBase:
@@ -127,15 +153,8 @@ class Plant(PlantBase):
     def step(self, u: np.ndarray) -> np.ndarray:
         self.applied = self.limits.saturate(u)
         self.last_disturbance = self.disturbance.at(self.k, self.t)
-        try:
-            x = self.dyn.rk4_step(self.x, self.applied + self.last_disturbance,
-                                  self.config.dt, self.config.substeps)
-        except (ValueError, OverflowError, ZeroDivisionError) as exc:
-            raise SimulationError(f"simulation diverged at step {self.k} ({exc}; state "
-                                  f"{self.x.tolist()}, torque {self.applied.tolist()})") from None
-        if not np.all(np.isfinite(x)):
-            raise SimulationError(f"simulation diverged at step {self.k} (state {x.tolist()} "
-                                  f"after torque {self.applied.tolist()})")
+        x = integrate(self.dyn, self.x, self.applied, self.applied + self.last_disturbance,
+                      self.config, self.k)
         stopped = self.limits.stop(x)
         self.x = x if stopped is None else stopped
         self.k += 1
