@@ -22,12 +22,12 @@ from exo_afoftsmc.base import validation as v
 from exo_afoftsmc.base.dynamics import LegDynamics
 from exo_afoftsmc.base.errors import InputError, SimulationError
 from exo_plant_sim.disturbance import BatchDisturbance
-from exo_plant_sim.plant import Limits, PlantConfig, check_torque, integrate
+from exo_plant_sim.plant import Limits, PlantBase, PlantConfig, check_torque, integrate
 
 
-class BatchPlant:
+class BatchPlant(PlantBase):
     """``x = plant.step(u)`` with u (B, 2), x (B, 4): saturate, add τ_d(k), integrate one period,
-    apply hard stops, per run (see the module docstring)."""
+    apply hard stops, per run (see the module docstring). The counters are (B, 2)."""
 
     def __init__(self, configs: Sequence[PlantConfig], x0: np.ndarray | None = None) -> None:
         self.configs = tuple(configs)
@@ -70,14 +70,6 @@ class BatchPlant:
     def t(self) -> np.ndarray:
         """Each run's time k·T [s], (B,)."""
         return self.k * self._dt
-
-    @property
-    def saturation_count(self) -> np.ndarray:
-        return self.limits.saturation_count
-
-    @property
-    def limit_count(self) -> np.ndarray:
-        return self.limits.limit_count
 
     def step(self, u: np.ndarray) -> np.ndarray:
         u = np.array(u, dtype=float)
