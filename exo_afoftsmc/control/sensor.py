@@ -92,3 +92,71 @@ class Sensor:
             self._line.extend(y.copy() for _ in range(cfg.delay))
         self._line.append(y)
         return self._line[0].copy()
+
+
+class BatchSensor:
+    """The :class:`Sensor` of B runs, one :class:`SensorConfig` and seed each: ``y =
+    sensor.step(x)`` with x, y (B, 4), row b what ``Sensor(configs[b], seeds[b])`` returns.
+
+    Each run's noise is drawn from its own Generator ``block`` steps at a time (the same stream
+    as the scalar's per-step draws; a Generator given as seed is therefore drawn ahead); the
+    delay line holds the last max(delay) + 1 readings of every run, and a run with delay d
+    reads ỹ(max(k − d, 0)), the scalar's start-up included.
+    """
+
+    def __init__(self, configs, seeds=None, block: int = 512) -> None:
+        self.configs = tuple(configs)
+        if not self.configs or not all(isinstance(c, SensorConfig) for c in self.configs):
+            raise v.ParameterError("configs", "a non-empty sequence of SensorConfig", configs)
+        self.size = len(self.configs)
+        self._seeds = [None] * self.size if seeds is None else list(seeds)
+        if len(self._seeds) != self.size:
+            raise v.ParameterError("seeds", f"one seed per run ({self.size})", len(self._seeds))
+        self._block = v.positive_int("block", block)
+        sigma = np.array([(c.position_noise, c.position_noise, c.velocity_noise,
+                           c.velocity_noise) for c in self.configs])
+        self._sigma = sigma
+        self._noisy = sigma > 0.0
+        res = np.array([c.resolution for c in self.configs])
+        self._quantised = (res > 0.0)[:, None]
+        self._res = np.where(res > 0.0, res, 1.0)[:, None]
+        self._delay = np.array([c.delay for c in self.configs])
+        self._slots = int(self._delay.max()) + 1
+        self._rows = np.arange(self.size)
+        self.reset()
+
+    def reset(self) -> None:
+        """Restart every noise stream from its seed and empty the delay lines."""
+        self.rngs = [np.random.default_rng(seed) for seed in self._seeds]
+        self._noise = np.zeros((0, self.size, 4))
+        self._line = np.empty((self._slots, self.size, 4))
+        self.k = 0
+
+    def _draw(self) -> None:
+        """The next ``block`` steps of every run's noise, in its scalar's order of draws
+        (position pair, then velocity pair, each only if its σ is not 0)."""
+        noise = np.zeros((self._block, self.size, 4))
+        for b, rng in enumerate(self.rngs):
+            columns = np.flatnonzero(self._noisy[b])
+            if columns.size:
+                z = rng.standard_normal((self._block, columns.size))
+                noise[:, b, columns] = 0.0 + self._sigma[b, columns] * z
+        self._noise = noise
+
+    def step(self, x: np.ndarray) -> np.ndarray:
+        y = np.array(x, dtype=float)
+        if y.shape != (self.size, 4):
+            raise v.ParameterError("x", f"({self.size}, 4) states, one per run", y.shape)
+        k = self.k
+        row = k % self._block
+        if self._noisy.any():
+            if row == 0:
+                self._draw()
+            y = np.where(self._noisy, y + self._noise[row], y)
+        q = y[:, :2]
+        y[:, :2] = np.where(self._quantised, self._res * np.round(q / self._res), q)
+        self.k += 1
+        if self._slots == 1:
+            return y
+        self._line[k % self._slots] = y
+        return self._line[np.maximum(k - self._delay, 0) % self._slots, self._rows]
