@@ -12,7 +12,8 @@ class RefSample:
     """Reference at step k and k+1: what a discrete control law needs (x_d(k), x_d(k+1)).
 
     ``q``, ``dq``, ``ddq`` are (2,) arrays [rad, rad/s, rad/s^2] at time ``t``;
-    ``q_next``, ``dq_next`` the position and velocity one control period later.
+    ``q_next``, ``dq_next`` the position and velocity one control period later. A batch of B
+    runs has (B, 2) fields and ``t`` (B,) (:mod:`exo_reference.gait_table`).
     """
 
     t: float
@@ -24,10 +25,10 @@ class RefSample:
 
     @property
     def x_d(self) -> np.ndarray:
-        """State reference [q, dq] at t, shape (4,)."""
-        return np.concatenate((self.q, self.dq))
+        """State reference [q, dq] at t, shape (4,) (a batch: (B, 4))."""
+        return np.concatenate((self.q, self.dq), axis=-1)
 
     @property
     def x_d_next(self) -> np.ndarray:
-        """State reference [q_next, dq_next] at t + dt, shape (4,)."""
-        return np.concatenate((self.q_next, self.dq_next))
+        """State reference [q_next, dq_next] at t + dt, shape (4,) (a batch: (B, 4))."""
+        return np.concatenate((self.q_next, self.dq_next), axis=-1)
