@@ -112,9 +112,13 @@ setup(
         # colcon is here because test/integration/test_packaging.py builds the tree with it;
         # pytest-rerunfailures serves the `flaky` marker of test_record.py; mcap-bag-parser
         # brings rosx_introspection, PlotJuggler's message parser (test_plotjuggler_parser.py,
-        # test_layouts.py); websockets is the Foxglove client of test_foxglove_bridge.py.
+        # test_layouts.py); websockets is the Foxglove client of test_foxglove_bridge.py;
+        # dask[distributed] serves the cluster test of the Monte-Carlo study.
         'test': ['pytest', 'hypothesis', 'pytest-timeout', 'pytest-rerunfailures',
-                 'colcon-common-extensions', 'mcap-bag-parser', 'websockets'],
+                 'colcon-common-extensions', 'mcap-bag-parser', 'websockets',
+                 'dask[distributed]'],
+        # Monte-Carlo studies on a Dask cluster (exo_experiment --monte-carlo --scheduler).
+        'cluster': ['dask[distributed]'],
         # The OpenSim plant backend (plant parameter model: opensim, case `opensim`); its
         # Python API is a self-contained cp311 wheel, no system libraries needed.
         'opensim': ['opensim==4.6'],

@@ -60,7 +60,7 @@ INSTALL_REQUIRES = {
     'ros-jazzy-rclpy', 'ros-jazzy-common-interfaces',
 }
 TEST_EXTRA = {'pytest', 'hypothesis', 'pytest-timeout', 'pytest-rerunfailures',
-              'colcon-common-extensions', 'mcap-bag-parser', 'websockets'}
+              'colcon-common-extensions', 'mcap-bag-parser', 'websockets', 'dask'}
 # Each top-level module the packages import from outside the tree and the standard library,
 # with its rosdep key in package.xml (rosdistro rosdep/python.yaml; ROS packages by name).
 # None: rosdep has no key for that Python module; it comes with the keyed one named after it.
@@ -75,8 +75,9 @@ IMPORT_KEYS = {
     'diagnostic_msgs': 'diagnostic_msgs',
     'opensim': None,        # the `opensim` extra of setup.py (a PyPI wheel, no rosdep key)
     'foxglove': None,       # foxglove-sdk (PyPI, no rosdep key): install_requires
+    'distributed': None,    # dask.distributed: the `cluster` extra (exo_experiment --scheduler)
 }
-OPTIONAL_EXTRAS = {'opensim': 'opensim'}
+OPTIONAL_EXTRAS = {'opensim': 'opensim', 'distributed': 'cluster'}
 SOURCE_PACKAGES = ('exo_afoftsmc', 'exo_plant_sim', 'exo_reference')
 DATA_PACKAGES = ('exo_reference', 'exo_plant_sim')
 # Top-level entries of the work tree that are not sources (outputs, caches, the venv).

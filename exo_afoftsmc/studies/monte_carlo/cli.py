@@ -1,15 +1,19 @@
 """The command line of the Monte-Carlo robustness study (``exo_experiment --monte-carlo``,
 which :mod:`exo_afoftsmc.studies.experiment` hands over to :func:`main`):
 
-    exo_experiment --monte-carlo N --seed S [--workers W] [--output DIR] [--duration S]
-                   [--gait FILE ...] [-p PART:NAME=VALUE ...] [--variants NAME ...]
-                   [--no-sweep] [--no-figures]
+    exo_experiment --monte-carlo N --seed S [--workers W | --scheduler ADDRESS] [--output DIR]
+                   [--duration S] [--gait FILE ...] [-p PART:NAME=VALUE ...]
+                   [--variants NAME ...] [--draws A:B] [--no-sweep] [--no-figures]
+    exo_experiment --monte-carlo --resume DIR [--workers W | --scheduler ADDRESS]
 
 N draws (:mod:`~exo_afoftsmc.studies.monte_carlo.study`) of every controller (the paper's
 three, or ``--variants``: :mod:`~exo_afoftsmc.studies.monte_carlo.variants`), then, unless
 ``--no-sweep``, the sensitivity sweep (:mod:`~exo_afoftsmc.studies.monte_carlo.sweep`), on W
-worker processes; the report and tables under DIR
-(:mod:`~exo_afoftsmc.studies.monte_carlo.report`). ``-p PART:NAME=VALUE`` (PART = controller |
+worker processes (or on the Dask cluster whose scheduler is at ADDRESS); the report and tables
+under DIR (:mod:`~exo_afoftsmc.studies.monte_carlo.report`). ``--draws A:B`` runs draws A … B−1
+of the N only (a shard: draw i is the same in every shard and study of that seed). ``runs.csv``
+grows as draws finish; ``--resume DIR`` finishes an interrupted study from its ``study.json``
+and the draws its ``runs.csv`` holds, and gives the same files as an uninterrupted run. ``-p PART:NAME=VALUE`` (PART = controller |
 plant | reference | sensor) fixes a value for every draw, after the draw.
 
 Exit status: 0 (diverged and saturated runs are results, not failures), 2 on bad arguments
@@ -21,14 +25,18 @@ import argparse
 import math
 import os
 import sys
+from contextlib import nullcontext
 from datetime import datetime
 from pathlib import Path
 from typing import Any, Sequence, TextIO
 
 from exo_afoftsmc.base.errors import ExoError
 from exo_afoftsmc.control.sliding_mode import CONTROLLER_TYPES
-from exo_afoftsmc.studies.monte_carlo.execution import run_study
+from exo_afoftsmc.studies.monte_carlo.execution import dask_executor, run_study
 from exo_afoftsmc.studies.monte_carlo.report import write_outputs
+from exo_afoftsmc.studies.monte_carlo.runs_log import (
+    RUNS_FILE, STUDY_FILE, RunsLog, read_finished, read_study, study_from_record, study_record,
+    write_study)
 from exo_afoftsmc.studies.monte_carlo.study import (
     CONTROLLERS, MOT_TRIAL, PARTS, SENSOR_PARAMS, Study, UsageError, sensor_config)
 from exo_afoftsmc.studies.monte_carlo.tables import accounting_table, summary_table
@@ -56,10 +64,17 @@ def build_parser() -> argparse.ArgumentParser:
                     f"  +{o:<9} {text.replace('`', '')}"
                     + (f" ({', '.join(laws)} only)" if laws else "")
                     for o, (_, laws, text) in VARIANT_OPTIONS.items()))
-    p.add_argument("--monte-carlo", type=int, required=True, metavar="N", help="number of draws")
-    p.add_argument("--seed", type=int, required=True, metavar="S", help="seed (>= 0)")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="W",
-                   help="worker processes (default: all cores)")
+    p.add_argument("--monte-carlo", type=int, nargs="?", metavar="N",
+                   help="number of draws (none with --resume)")
+    p.add_argument("--seed", type=int, metavar="S", help="seed (>= 0)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="W",
+                       help="worker processes on this machine (default: all cores)")
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run on the Dask cluster of this scheduler (tcp://HOST:PORT)")
+    p.add_argument("--draws", metavar="A:B", help="run draws A … B-1 only (a shard)")
+    p.add_argument("--resume", type=Path, metavar="DIR",
+                   help="finish the interrupted study in DIR (its study.json and runs.csv)")
     p.add_argument("--output", type=Path, metavar="DIR",
                    help="output directory (default bags/monte_carlo_<timestamp>)")
     p.add_argument("--duration", type=float, default=3.0, metavar="S",
@@ -137,51 +152,112 @@ def _check(study: Study) -> None:
         GaitReference(GaitConfig(source=str(source)))
 
 
+def _parse_draws(text: str | None, n: int) -> tuple[int, int]:
+    """``--draws A:B`` as (A, B), 0 <= A < B <= N; (0, N) without it."""
+    if text is None:
+        return 0, n
+    a, sep, b = text.partition(":")
+    try:
+        lo, hi = int(a), int(b)
+    except ValueError:
+        raise UsageError(f"--draws {text!r}: expected A:B, two whole numbers") from None
+    if not sep or not 0 <= lo < hi <= n:
+        raise UsageError(f"--draws {text}: needs 0 <= A < B <= N = {n}")
+    return lo, hi
+
+
+def _new_study(args: argparse.Namespace) -> tuple[Study, dict[str, Any], Path]:
+    """The study the arguments define, its study.json record and its output directory."""
+    if args.monte_carlo is None or args.seed is None:
+        raise UsageError("--monte-carlo N and --seed S are required (or --resume DIR)")
+    if args.monte_carlo < 1:
+        raise UsageError(f"--monte-carlo N needs N >= 1 draws (got {args.monte_carlo})")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0 (got {args.seed})")
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        raise UsageError(f"--duration must be a number of seconds > 0 (got {args.duration})")
+    gait_files = tuple(str(Path(g).resolve()) for g in (args.gait or [str(MOT_TRIAL)]))
+    for g in gait_files:
+        if not Path(g).is_file():
+            raise UsageError(f"--gait {g}: no such file")
+    output = args.output or Path("bags") / datetime.now().strftime("monte_carlo_%Y%m%d-%H%M%S")
+    if (output / "report.md").exists() or (output / STUDY_FILE).exists():
+        raise UsageError(f"{output} holds a study already: --resume it or choose another --output")
+    controllers = CONTROLLERS if args.variants is None else parse_variants(args.variants)
+    study = Study(seed=args.seed, n=args.monte_carlo, duration=args.duration,
+                  fixed=parse_fixed(args.param), gait_files=gait_files, controllers=controllers)
+    record = study_record(study, _parse_draws(args.draws, study.n), not args.no_sweep,
+                          not args.no_figures)
+    return study, record, output
+
+
+#: What defines a study: with --resume these come from study.json and may not be given.
+_STUDY_OPTIONS = ("monte_carlo", "seed", "output", "duration", "gait", "param", "variants",
+                  "draws", "no_sweep", "no_figures")
+
+
+def _resumed_study(args: argparse.Namespace, parser: argparse.ArgumentParser
+                   ) -> tuple[Study, dict[str, Any], Path]:
+    given = [f"--{name.replace('_', '-')}" for name in _STUDY_OPTIONS
+             if getattr(args, name) != parser.get_default(name)]
+    if given:
+        raise UsageError(f"--resume takes the study from {args.resume / STUDY_FILE}: drop "
+                         f"{', '.join(given)} (only --workers or --scheduler go with it)")
+    if (args.resume / "report.md").exists():
+        raise UsageError(f"--resume {args.resume}: the study is complete (report.md is there)")
+    record = read_study(args.resume)
+    study = study_from_record(record)
+    a, b = (int(x) for x in record["draws"])
+    if not 0 <= a < b <= study.n:
+        raise UsageError(f"--resume {args.resume}: {STUDY_FILE} has draws {a}:{b} outside 0:{study.n}")
+    return study, record, args.resume
+
+
 def main(argv: Sequence[str] | None = None, out: TextIO | None = None,
          progress: bool | None = None) -> int:
     """Entry point (``exo_experiment --monte-carlo ...``); returns the exit status."""
     out = out or sys.stdout
     argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
     try:
-        args = build_parser().parse_args(argv)
-        if args.monte_carlo < 1:
-            raise UsageError(f"--monte-carlo N needs N >= 1 draws (got {args.monte_carlo})")
-        if args.seed < 0:
-            raise UsageError(f"--seed must be >= 0 (got {args.seed})")
+        args = parser.parse_args(argv)
         if args.workers < 1:
             raise UsageError(f"--workers must be >= 1 (got {args.workers})")
-        if not (math.isfinite(args.duration) and args.duration > 0):
-            raise UsageError(f"--duration must be a number of seconds > 0 (got {args.duration})")
-        gait_files = tuple(str(Path(g).resolve()) for g in (args.gait or [str(MOT_TRIAL)]))
-        for g in gait_files:
-            if not Path(g).is_file():
-                raise UsageError(f"--gait {g}: no such file")
-        output = args.output or Path("bags") / datetime.now().strftime("monte_carlo_%Y%m%d-%H%M%S")
-        if (output / "report.md").exists():
-            raise UsageError(f"{output} holds a report already: choose another --output")
-        controllers = CONTROLLERS if args.variants is None else parse_variants(args.variants)
-        study = Study(seed=args.seed, n=args.monte_carlo, duration=args.duration,
-                      fixed=parse_fixed(args.param), gait_files=gait_files,
-                      controllers=controllers)
+        study, record, output = (_new_study(args) if args.resume is None
+                                 else _resumed_study(args, parser))
         _check(study)
-    except UsageError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
     except ExoError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
-    workers = min(args.workers, args.monte_carlo) if args.no_sweep else args.workers
+    a, b = record["draws"]
+    sweep, figures = bool(record["sweep"]), bool(record["figures"])
+    shard = "" if (a, b) == (0, study.n) else f" (draws {a}:{b})"
+    finished = (read_finished(output / RUNS_FILE, study.controllers, range(a, b))
+                if args.resume is not None else {})
+    write_study(output, record)
     command = "exo_experiment " + " ".join(argv)
-    print(f"{PROG}: {study.n} draws × {len(study.controllers)} controllers, seed {study.seed}, "
-          f"{study.duration:g} s each, {workers} worker(s) -> {output}", file=out, flush=True)
+    where = f"scheduler {args.scheduler}" if args.scheduler else f"{args.workers} worker(s)"
+    print(f"{PROG}: {b - a} of {study.n} draws{shard} × {len(study.controllers)} controllers, "
+          f"seed {study.seed}, {study.duration:g} s each, {where} -> {output}"
+          + (f"; {len(finished)} draws done already" if finished else ""), file=out, flush=True)
+    log = RunsLog(output / RUNS_FILE, finished)
     try:
-        result = run_study(study, workers, sweep=not args.no_sweep, show_progress=progress)
+        with dask_executor(args.scheduler) if args.scheduler else nullcontext() as executor:
+            result = run_study(study, args.workers, sweep=sweep, show_progress=progress,
+                               executor=executor, draws=range(a, b), done=finished,
+                               on_draw=log.append)
     except KeyboardInterrupt:
-        print(f"\n{PROG}: interrupted", file=sys.stderr)
+        print(f"\n{PROG}: interrupted; the draws that finished are in {output / RUNS_FILE}: "
+              f"finish with exo_experiment --monte-carlo --resume {output}", file=sys.stderr)
         return 130
-    report = write_outputs(result, output, command, figures=not args.no_figures)
+    except UsageError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        log.close()
+    report = write_outputs(result, output, command, figures=figures)
     print(file=out)
-    print(accounting_table(result.rows, study.n, study.controllers), file=out)
+    print(accounting_table(result.rows, b - a, study.controllers), file=out)
     print(file=out)
     print(summary_table(result.summary, ("rmse",)), file=out)
     print(file=out)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -149,3 +149,10 @@ def run_draw(task: tuple[Study, int]) -> list[dict[str, Any]]:
             done[key] = row
         rows.append({"draw": index, **row})
     return rows
+
+
+def run_draws(task: tuple[Study, Sequence[int]]) -> list[tuple[int, list[dict[str, Any]]]]:
+    """Every controller of the study on each draw of ``task`` (the unit of work of a worker):
+    (index, that draw's rows) per draw, in the task's order."""
+    study, indices = task
+    return [(index, run_draw((study, index))) for index in indices]

@@ -1,8 +1,13 @@
 """How the runs of a Monte-Carlo study are executed: the one place that hands the draws and
-the sweep points out to workers (today a local process pool, :func:`parallel_map`), puts the
-results back in task order and shows the progress. Which worker runs a task, and when, never
-changes a result: every task is a pure function of its arguments (the study's seed and a draw
-index, or a sweep point)."""
+the sweep points out to workers, puts the results back in task order and shows the progress.
+
+Any :class:`concurrent.futures.Executor` runs the tasks (:func:`map_tasks`): the local process
+pool by default (:func:`local_executor`), a Dask cluster with ``--scheduler``
+(:func:`dask_executor`, ``distributed.Client.get_executor()``), or any other pool with the same
+interface (``mpi4py.futures.MPIPoolExecutor``, Ray's ``ray.util.ActorPool``-backed executors):
+pass it to :func:`run_study`. Which worker runs a task, and when, never changes a result: every
+task is a pure function of its arguments (the study's seed and draw indices, or a sweep point),
+so ``runs.csv`` is the same byte for byte whatever the executor and the number of workers."""
 from __future__ import annotations
 
 import math
@@ -10,13 +15,19 @@ import multiprocessing
 import signal
 import sys
 import time
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence, TextIO
+from typing import Any, Callable, Iterator, Sequence, TextIO
 
-from exo_afoftsmc.studies.monte_carlo.draw_runs import run_draw
+from exo_afoftsmc.studies.monte_carlo.draw_runs import run_draws
 from exo_afoftsmc.studies.monte_carlo.stats import factor_table, status_counts, summarize, win_rates
-from exo_afoftsmc.studies.monte_carlo.study import Study, draw_row
+from exo_afoftsmc.studies.monte_carlo.study import Study, UsageError, draw_row
 from exo_afoftsmc.studies.monte_carlo.sweep import run_sweep_point, sweep_points
+
+#: Draws per task: small enough that a resumed study loses little, large enough to amortise a
+#: task's start-up (the scenario set-up of its draws).
+DRAWS_PER_TASK = 1
 
 
 class Progress:
@@ -58,23 +69,55 @@ def _duration(seconds: float) -> str:
     return f"{minutes}m{secs:02d}s" if minutes else f"{secs}s"
 
 
-def parallel_map(func: Callable[[Any], Any], tasks: Sequence[Any], workers: int,
-                 progress: Progress | None = None) -> list[Any]:
-    """``[func(t) for t in tasks]``, on ``workers`` processes (in this one if 1), in task order."""
+def local_executor(workers: int) -> Executor | None:
+    """A pool of ``workers`` processes on this machine, or None (run in this process) for 1."""
+    if workers <= 1:
+        return None
+    return ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(),
+                               initializer=_quiet_worker)
+
+
+@contextmanager
+def dask_executor(address: str, timeout: float = 30.0) -> Iterator[Executor]:
+    """The executor of the Dask cluster whose scheduler is at ``address`` (tcp://HOST:PORT)."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise UsageError("--scheduler needs dask.distributed: pip install "
+                         "'exo_afoftsmc[cluster]' (or 'dask[distributed]')") from None
+    try:
+        client = Client(address, timeout=timeout)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise UsageError(f"--scheduler {address}: cannot reach the scheduler ({exc})") from None
+    try:
+        yield client.get_executor()
+    finally:
+        client.close()
+
+
+def map_tasks(func: Callable[[Any], Any], tasks: Sequence[Any], executor: Executor | None,
+              on_result: Callable[[int, Any], None] | None = None) -> list[Any]:
+    """``[func(t) for t in tasks]`` in task order, on ``executor`` (in this process if None);
+    ``on_result(i, value)`` is called here as each task finishes, in the order they finish.
+    On an error or Ctrl-C the tasks not yet started are cancelled."""
     results: list[Any] = [None] * len(tasks)
-    if workers <= 1 or len(tasks) <= 1:
+    if executor is None:
         for i, task in enumerate(tasks):
             results[i] = func(task)
-            if progress:
-                progress.update(i + 1)
+            if on_result:
+                on_result(i, results[i])
         return results
-    with multiprocessing.get_context().Pool(min(workers, len(tasks)), _quiet_worker) as pool:
-        done = 0
-        for i, value in pool.imap_unordered(_indexed, [(func, i, t) for i, t in enumerate(tasks)]):
-            results[i] = value
-            done += 1
-            if progress:
-                progress.update(done)
+    futures = {executor.submit(func, task): i for i, task in enumerate(tasks)}
+    try:
+        for future in as_completed(futures):
+            i = futures[future]
+            results[i] = future.result()
+            if on_result:
+                on_result(i, results[i])
+    except BaseException:
+        for future in futures:
+            future.cancel()
+        raise
     return results
 
 
@@ -83,9 +126,11 @@ def _quiet_worker() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _indexed(item: tuple[Callable[[Any], Any], int, Any]) -> tuple[int, Any]:
-    func, i, task = item
-    return i, func(task)
+def draw_tasks(study: Study, indices: Sequence[int], per_task: int = DRAWS_PER_TASK
+               ) -> list[tuple[Study, tuple[int, ...]]]:
+    """The draws in ``indices`` as tasks of ``per_task`` consecutive draws each."""
+    chunk = max(1, int(per_task))
+    return [(study, tuple(indices[i:i + chunk])) for i in range(0, len(indices), chunk)]
 
 
 @dataclass
@@ -118,26 +163,65 @@ class StudyResult:
         return factor_table(self.draws, self.rows, self.study.controllers)
 
 
-def run_study(study: Study, workers: int, sweep: bool = True,
-              progress_stream: TextIO | None = None,
-              show_progress: bool | None = None) -> StudyResult:
-    """Run every draw (and the sweep) on ``workers`` processes."""
+def run_study(study: Study, workers: int = 1, sweep: bool = True,
+              progress_stream: TextIO | None = None, show_progress: bool | None = None,
+              executor: Executor | None = None, draws: Sequence[int] | None = None,
+              done: dict[int, list[dict[str, Any]]] | None = None,
+              on_draw: Callable[[int, list[dict[str, Any]]], None] | None = None) -> StudyResult:
+    """Run the draws ``draws`` (default every draw of the study) and, with ``sweep``, the sweep.
+
+    ``executor`` runs the tasks (default: a local pool of ``workers`` processes). ``done`` holds
+    the rows of draws already run (a resumed study): they are not run again. ``on_draw(index,
+    rows)`` is called as each draw's runs finish (``runs.csv`` written as runs finish)."""
     stream = progress_stream or sys.stderr
-    tasks = [(study, i) for i in range(study.n)]
+    indices = list(range(study.n) if draws is None else draws)
+    done = dict(done or {})
+    todo = [i for i in indices if i not in done]
+    tasks = draw_tasks(study, todo)
+    progress = Progress(len(indices), "monte carlo draws", stream, show_progress)
+    finished = len(indices) - len(todo)
+    progress.update(finished)
+
+    def collect(_: int, chunk: list[tuple[int, list[dict[str, Any]]]]) -> None:
+        nonlocal finished
+        for index, rows in chunk:
+            done[index] = rows
+            if on_draw:
+                on_draw(index, rows)
+        finished += len(chunk)
+        progress.update(finished)
+
+    owned = executor is None
+    pool = local_executor(workers) if owned else executor
     t0 = time.perf_counter()
-    per_draw = parallel_map(run_draw, tasks, workers,
-                            Progress(len(tasks), "monte carlo draws", stream, show_progress))
-    mc_wall = time.perf_counter() - t0
-    rows = [r for group in per_draw for r in group]
-    draws = [draw_row(i, study.draw(i)) for i in range(study.n)]
     sweep_rows: list[dict[str, Any]] = []
     sweep_wall = 0.0
-    if sweep:
-        points = sweep_points()
-        ctrl = dict(study.fixed.get("controller", {}))
-        t1 = time.perf_counter()
-        sweep_rows = parallel_map(run_sweep_point, [(p, study.duration, ctrl) for p in points],
-                                  workers, Progress(len(points), "sensitivity sweep", stream,
-                                                    show_progress))
-        sweep_wall = time.perf_counter() - t1
-    return StudyResult(study, draws, rows, sweep_rows, mc_wall, sweep_wall, workers)
+    try:
+        map_tasks(run_draws, tasks, pool, collect)
+        mc_wall = time.perf_counter() - t0
+        if sweep:
+            points = sweep_points()
+            ctrl = dict(study.fixed.get("controller", {}))
+            sweep_progress = Progress(len(points), "sensitivity sweep", stream, show_progress)
+            t1 = time.perf_counter()
+            sweep_rows = map_tasks(run_sweep_point, [(p, study.duration, ctrl) for p in points],
+                                   pool, lambda i, _: sweep_progress.update(i + 1))
+            sweep_wall = time.perf_counter() - t1
+    finally:
+        if owned and pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    rows = [r for i in indices for r in done[i]]
+    draw_rows = [draw_row(i, study.draw(i)) for i in indices]
+    n_workers = workers if owned else _worker_count(pool)
+    return StudyResult(study, draw_rows, rows, sweep_rows, mc_wall, sweep_wall, n_workers)
+
+
+def _worker_count(executor: Executor) -> int:
+    """Workers of an executor that says (a Dask client's executor, a process pool), else 0."""
+    client = getattr(executor, "_client", None)
+    if client is not None:
+        try:
+            return sum(w.get("nthreads", 1) for w in client.scheduler_info()["workers"].values())
+        except Exception:  # noqa: BLE001 - a count for the report only
+            return 0
+    return int(getattr(executor, "_max_workers", 0) or 0)

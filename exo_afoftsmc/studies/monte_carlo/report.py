@@ -5,9 +5,9 @@ p95 per controller, joint and metric), ``win_rates.csv``, ``factors.csv``, ``swe
 the study, the ratios to CSMC's) and the figures ``fig_mc_boxplots.png``, ``fig_sweep.png``."""
 from __future__ import annotations
 
+import math
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Iterable, Mapping
 
 import numpy as np
 
@@ -18,12 +18,16 @@ from exo_afoftsmc.studies.monte_carlo.stats import GLANCE_REFERENCE, glance_rows
 from exo_afoftsmc.studies.monte_carlo.study import CONTROLLERS, JOINTS
 from exo_afoftsmc.studies.monte_carlo.tables import (
     accounting_table, distributions_markdown, factors_markdown, glance_table, md_table,
-    summary_table, sweep_markdown, variants_markdown, win_table, write_csv)
+    summary_table, sweep_markdown, variants_markdown, win_table, without_wall, write_csv)
 from exo_afoftsmc.studies.monte_carlo.variants import FOLLOW_DELAY
 
 
-def _without_wall(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    return [{k: v for k, v in r.items() if k != "wall"} for r in rows]
+def _draws_text(result: StudyResult) -> str:
+    """"N draws", or "draws A–B−1 of N" for a shard (--draws A:B)."""
+    indices = [int(d["draw"]) for d in result.draws]
+    if len(indices) == result.study.n:
+        return f"{result.study.n} draws"
+    return f"draws {indices[0]}–{indices[-1]} of {result.study.n}"
 
 
 def write_outputs(result: StudyResult, out: Path, command: str, figures: bool = True) -> Path:
@@ -31,7 +35,7 @@ def write_outputs(result: StudyResult, out: Path, command: str, figures: bool = 
     out.mkdir(parents=True, exist_ok=True)
     study = result.study
     write_csv(out / "draws.csv", result.draws)
-    write_csv(out / "runs.csv", _without_wall(result.rows))
+    write_csv(out / "runs.csv", without_wall(result.rows))
     write_csv(out / "summary.csv", result.summary)
     write_csv(out / "win_rates.csv", [{"metric": "rmse", "joint": j, "a": a, "b": b, "share": w}
                                       for (j, a, b), w in result.wins.items()])
@@ -40,22 +44,23 @@ def write_outputs(result: StudyResult, out: Path, command: str, figures: bool = 
     glance = glance_rows(result.rows, study.controllers)
     write_csv(out / "variants.csv", glance)
     if result.sweep:
-        write_csv(out / "sweep.csv", _without_wall(result.sweep))
+        write_csv(out / "sweep.csv", without_wall(result.sweep))
     if figures:
         boxplot_figure(result.rows, out / "fig_mc_boxplots.png", study.controllers)
         if result.sweep:
             sweep_figure(result.sweep, out / "fig_sweep.png")
     n_runs = len(result.rows)
-    walls = [float(r["wall"]) for r in result.rows]
+    walls = [float(r["wall"]) for r in result.rows if np.isfinite(float(r["wall"]))]
     lines = [
         "# Monte-Carlo robustness study (offline loop)",
         "",
         f"Command: `{command}`",
         "",
-        f"Seed {study.seed}, {study.n} draws × {len(study.controllers)} controllers = {n_runs} "
+        f"Seed {study.seed}, {_draws_text(result)} × {len(study.controllers)} controllers = {n_runs} "
         f"runs of {study.duration:g} s ({int(round(study.duration / 0.001))} steps at T = 1 ms) "
         f"on {result.workers} worker process{'es' if result.workers != 1 else ''}: "
-        f"{result.mc_wall:.1f} s wall (a run takes {np.mean(walls):.2f} s on average in its worker); "
+        f"{result.mc_wall:.1f} s wall (a run takes {np.mean(walls) if walls else math.nan:.2f} s on average in its worker"
+        f"{'' if len(walls) == n_runs else ', over the runs of this session'}); "
         + (f"sweep {len(result.sweep)} runs, {result.sweep_wall:.1f} s wall. "
            if result.sweep else "no sweep. ")
         + f"Written {datetime.now().isoformat(timespec='seconds')}.",
@@ -79,7 +84,7 @@ def write_outputs(result: StudyResult, out: Path, command: str, figures: bool = 
         "",
         "## Accounting",
         "",
-        accounting_table(result.rows, study.n, study.controllers),
+        accounting_table(result.rows, len(result.draws), study.controllers),
         "",
         "## At a glance (medians over all draws"
         + (f"; × {GLANCE_REFERENCE.upper()}: ratio of the medians)"

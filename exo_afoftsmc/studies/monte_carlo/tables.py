@@ -5,7 +5,7 @@ from __future__ import annotations
 import csv
 import math
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -64,6 +64,16 @@ def md_table(header: Sequence[str], body: Sequence[Sequence[str]], left: int = 2
     return "\n".join([line(header), rule, *(line(r) for r in body)])
 
 
+def csv_cell(value: Any) -> Any:
+    """A value as the CSVs write it: floats as ``repr`` (which reads back to the same float)."""
+    return repr(value) if isinstance(value, float) else value
+
+
+def without_wall(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The rows without their ``wall`` time, the one column that differs between runs."""
+    return [{k: v for k, v in r.items() if k != "wall"} for r in rows]
+
+
 def write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
     """``rows`` as CSV, the columns every key in the order first seen, floats as ``repr``."""
     keys: list[str] = []
@@ -73,7 +83,7 @@ def write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
         writer = csv.DictWriter(fh, fieldnames=keys, lineterminator="\n")
         writer.writeheader()
         for r in rows:
-            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
+            writer.writerow({k: csv_cell(v) for k, v in r.items()})
 
 
 def accounting_table(rows: Sequence[Mapping[str, Any]], n: int,
