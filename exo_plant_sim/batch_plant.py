@@ -6,9 +6,9 @@ torque limit, joint stops, disturbance; the RK4 sub-steps are common) and initia
 operation is elementwise, so a run's trajectory is the one its scalar Plant computes and does
 not depend on the other runs of the batch. A run that fails (a torque that is not 2 finite
 numbers, or a state that leaves the floats) is frozen at that step: ``failed[b]`` is set,
-``failure[b]`` holds the text of the error its scalar Plant raises there (InputError or
-SimulationError), its later states, applied torques and disturbances are NaN, and it is no
-longer integrated; the other runs carry on.
+``failure[b]`` holds the text of the error its scalar Plant raises there and
+``failure_kind[b]`` its type (InputError or SimulationError); its later states, applied torques
+and disturbances are NaN, and it is no longer integrated; the other runs carry on.
 
 Pure numpy, no rclpy.
 """
@@ -58,6 +58,7 @@ class BatchPlant(PlantBase):
         self.failed = np.zeros(self.size, dtype=bool)
         self.failed_step = np.full(self.size, -1)
         self.failure: list[str | None] = [None] * self.size
+        self.failure_kind: list[str | None] = [None] * self.size
         self._set_alive()
 
     def _set_alive(self) -> None:
@@ -80,7 +81,7 @@ class BatchPlant(PlantBase):
             try:
                 check_torque(u[i])
             except InputError as exc:
-                self._fail(i, str(exc))
+                self._fail(i, exc)
         u[self.failed] = 0.0
         applied = self.limits.clip(u)
         disturbance = self.disturbance.at(self.k, self.t)
@@ -117,9 +118,10 @@ class BatchPlant(PlantBase):
             x[i] = integrate(LegDynamics(config.params), self.x[i], applied,
                              applied + disturbance, config, self.k)
         except SimulationError as exc:
-            self._fail(i, str(exc))
+            self._fail(i, exc)
 
-    def _fail(self, i: int, text: str) -> None:
+    def _fail(self, i: int, exc: Exception) -> None:
         self.failed[i] = True
         self.failed_step[i] = self.k
-        self.failure[i] = text
+        self.failure[i] = str(exc)
+        self.failure_kind[i] = type(exc).__name__

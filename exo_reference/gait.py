@@ -44,6 +44,7 @@ Scaling and ramp-in
 """
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import os
@@ -286,43 +287,13 @@ class GaitReference:
     def __init__(self, config: GaitConfig = GaitConfig()) -> None:
         self.config = config
         path = BUILTIN_CSV if config.is_builtin else Path(config.source)
-        data = read_joint_angles(path, config.hip_column, config.knee_column, config.angle_unit,
-                                 config.side, config.knee_sign)
-        t, angles = data.t, data.angles
+        fit = _source_fit(config)
+        data, start, period, end, n_cycles, coef, rms = (
+            fit.data, fit.start, fit.period, fit.end, fit.n_cycles, fit.coef.copy(), fit.rms.copy())
         self.columns = data.columns
         self.units = data.units
         self.knee_sign = data.knee_sign
         self.conventions = data.conventions
-
-        if config.is_builtin:
-            start = BUILTIN_HEEL_STRIKE
-            period = config.period if config.period is not None else BUILTIN_PERIOD
-        else:
-            start = float(t[0])
-            period = (
-                config.period
-                if config.period is not None
-                else estimate_period(t, angles, config.harmonics)
-            )
-        rate = sample_rate(t)
-        tol = 1e-6 / rate
-        span = float(t[-1]) - start
-        n_cycles = int(math.floor(span / period + 1e-6))
-        if n_cycles < 1:
-            raise InputError(
-                str(path), f"data from {start:.6g} s to {t[-1]:.6g} s cover less than one period ({period:.6g} s)"
-            )
-        end = start + n_cycles * period
-        inside = (t >= start - tol) & (t <= end + tol)
-        h_max = min(max_harmonics(period, rate), (int(inside.sum()) - 1) // 2)
-        if config.harmonics > h_max:
-            raise ParameterError(
-                "harmonics",
-                f"1 <= harmonics <= {h_max} (Nyquist limit of the data: period {period:.6g} s "
-                f"sampled at {rate:.6g} Hz, {int(inside.sum())} samples fitted)",
-                config.harmonics,
-            )
-        coef, rms = _lstsq_rms(t[inside] - start, angles[inside], period, config.harmonics)
 
         self.source_period = float(period)
         self.period = self.source_period / config.cadence_scale
@@ -424,3 +395,67 @@ class GaitReference:
                 block = self._apply_ramp(chunk, block)
             out[lo : lo + _EVAL_CHUNK] = block
         return out[:, 0:2].copy(), out[:, 2:4].copy(), out[:, 4:6].copy()
+
+
+@dataclass(frozen=True)
+class _SourceFit:
+    """What a gait file gives whatever the scaling (cadence, ROM, step height, phase): its
+    data, the fitted window and period, the Fourier coefficients and their residual."""
+
+    data: JointAngleData
+    start: float
+    period: float
+    end: float
+    n_cycles: int
+    coef: np.ndarray
+    rms: np.ndarray
+
+
+def _source_fit(config: GaitConfig) -> _SourceFit:
+    """The fit of ``config``'s source, computed once while the file is unchanged (a study
+    builds the same few gaits for hundreds of runs)."""
+    path = BUILTIN_CSV if config.is_builtin else Path(config.source)
+    try:
+        stat = path.stat()
+        stamp = (str(path), stat.st_mtime_ns, stat.st_size)
+    except OSError:
+        stamp = (str(path), -1, -1)       # read_joint_angles names the missing file
+    return _cached_fit(stamp, config.hip_column, config.knee_column, config.angle_unit,
+                       config.side, config.knee_sign, config.harmonics, config.period,
+                       config.is_builtin)
+
+
+@functools.lru_cache(maxsize=32)
+def _cached_fit(stamp: tuple[str, int, int], hip_column, knee_column, angle_unit, side,
+                knee_sign, harmonics: int, given_period, builtin: bool) -> _SourceFit:
+    path = Path(stamp[0])
+    data = read_joint_angles(path, hip_column, knee_column, angle_unit, side, knee_sign)
+    t, angles = data.t, data.angles
+    if builtin:
+        start = BUILTIN_HEEL_STRIKE
+        period = given_period if given_period is not None else BUILTIN_PERIOD
+    else:
+        start = float(t[0])
+        period = given_period if given_period is not None else estimate_period(t, angles, harmonics)
+    rate = sample_rate(t)
+    tol = 1e-6 / rate
+    span = float(t[-1]) - start
+    n_cycles = int(math.floor(span / period + 1e-6))
+    if n_cycles < 1:
+        raise InputError(
+            str(path), f"data from {start:.6g} s to {t[-1]:.6g} s cover less than one period ({period:.6g} s)"
+        )
+    end = start + n_cycles * period
+    inside = (t >= start - tol) & (t <= end + tol)
+    h_max = min(max_harmonics(period, rate), (int(inside.sum()) - 1) // 2)
+    if harmonics > h_max:
+        raise ParameterError(
+            "harmonics",
+            f"1 <= harmonics <= {h_max} (Nyquist limit of the data: period {period:.6g} s "
+            f"sampled at {rate:.6g} Hz, {int(inside.sum())} samples fitted)",
+            harmonics,
+        )
+    coef, rms = _lstsq_rms(t[inside] - start, angles[inside], period, harmonics)
+    coef.setflags(write=False)
+    rms.setflags(write=False)
+    return _SourceFit(data, start, period, end, n_cycles, coef, rms)

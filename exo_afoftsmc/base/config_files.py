@@ -1,6 +1,8 @@
 """Finding and reading the project's YAML parameter files (the same files the nodes take)."""
 from __future__ import annotations
 
+import copy
+import functools
 import os
 import sys
 from pathlib import Path
@@ -62,15 +64,27 @@ def config_dir() -> Path:
 
 
 def read_yaml(path: str | Path) -> dict[str, Any]:
+    """The mapping in a parameter file (a fresh copy: the caller may change it). A file is
+    parsed once for as long as it is unchanged (same size and modification time): a study
+    resolves the same few files for every one of its runs."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(str(path), "no such parameter file")
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        stat = path.stat()
+    except OSError:
+        stat = None
+    if stat is None or not path.is_file():
+        raise InputError(str(path), "no such parameter file")
+    return copy.deepcopy(_parsed(str(path.resolve()), stat.st_mtime_ns, stat.st_size))
+
+
+@functools.lru_cache(maxsize=64)
+def _parsed(path: str, _mtime_ns: int, _size: int) -> dict[str, Any]:
+    try:
+        data = yaml.safe_load(Path(path).read_text()) or {}
     except yaml.YAMLError as exc:
-        raise InputError(str(path), f"malformed YAML: {exc}") from exc
+        raise InputError(path, f"malformed YAML: {exc}") from exc
     if not isinstance(data, dict):
-        raise InputError(str(path), "a parameter file must be a mapping of node names")
+        raise InputError(path, "a parameter file must be a mapping of node names")
     return data
 
 

@@ -111,12 +111,16 @@ class Scenario:
         """(gait, law, plant, steps): the plant starts at x_d(0) + ``initial_offset``
         (or at its explicit initial state when ``start_on_reference`` is false); with
         ``session.enabled`` the gait is the scripted :class:`Session` (standing at t = 0)."""
+        gait, plant, steps = self.build_world()
+        return gait, build_controller(self.core("controller")), plant, steps
+
+    def build_world(self) -> tuple[GaitReference | Session, Plant, int]:
+        """(gait, plant, steps) of :meth:`build`: the loop without its controller (a batched
+        loop builds one controller for many scenarios)."""
         gait = reference_source(self.core("reference"))
-        law = build_controller(self.core("controller"))
         plant_p = self.core("plant")
         x0 = initial_state(plant_p, gait.sample(0.0).x_d)
-        plant = make_plant(plant_p, x0)
-        return gait, law, plant, self.steps
+        return gait, make_plant(plant_p, x0), self.steps
 
     def run(self) -> RunResult:
         """Build the loop and run it for :attr:`steps` periods."""

@@ -25,9 +25,16 @@ from exo_afoftsmc.studies.monte_carlo.stats import factor_table, status_counts, 
 from exo_afoftsmc.studies.monte_carlo.study import Study, UsageError, draw_row
 from exo_afoftsmc.studies.monte_carlo.sweep import run_sweep_point, sweep_points
 
-#: Draws per task: small enough that a resumed study loses little, large enough to amortise a
-#: task's start-up (the scenario set-up of its draws).
-DRAWS_PER_TASK = 1
+#: At most this many draws per task (one batch of draws × controllers runs): the batch's step
+#: cost is amortised over its runs well before this, and an interrupted study loses at most
+#: the tasks in flight.
+MAX_DRAWS_PER_TASK = 64
+
+
+def draws_per_task(draws: int, workers: int) -> int:
+    """Draws per task: the draws spread evenly over ``workers``, at most
+    :data:`MAX_DRAWS_PER_TASK` (a task's result does not depend on its size)."""
+    return max(1, min(MAX_DRAWS_PER_TASK, math.ceil(draws / max(1, workers))))
 
 
 class Progress:
@@ -126,7 +133,7 @@ def _quiet_worker() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def draw_tasks(study: Study, indices: Sequence[int], per_task: int = DRAWS_PER_TASK
+def draw_tasks(study: Study, indices: Sequence[int], per_task: int
                ) -> list[tuple[Study, tuple[int, ...]]]:
     """The draws in ``indices`` as tasks of ``per_task`` consecutive draws each."""
     chunk = max(1, int(per_task))
@@ -177,7 +184,10 @@ def run_study(study: Study, workers: int = 1, sweep: bool = True,
     indices = list(range(study.n) if draws is None else draws)
     done = dict(done or {})
     todo = [i for i in indices if i not in done]
-    tasks = draw_tasks(study, todo)
+    owned = executor is None
+    pool = local_executor(workers) if owned else executor
+    tasks = draw_tasks(study, todo, draws_per_task(len(todo), workers if owned
+                                                   else _worker_count(pool)))
     progress = Progress(len(indices), "monte carlo draws", stream, show_progress)
     finished = len(indices) - len(todo)
     progress.update(finished)
@@ -191,8 +201,6 @@ def run_study(study: Study, workers: int = 1, sweep: bool = True,
         finished += len(chunk)
         progress.update(finished)
 
-    owned = executor is None
-    pool = local_executor(workers) if owned else executor
     t0 = time.perf_counter()
     sweep_rows: list[dict[str, Any]] = []
     sweep_wall = 0.0

@@ -68,3 +68,36 @@ def test_the_variant_overrides_reach_the_scenario(monkeypatch):
     assert seen == [("csmc", {"csmc.q_c": 60.0}),
                     ("ftsmc", {"csmc.q_c": 60.0, "delay_compensation": "predict",
                                "delay_steps": 2, "torque_limit": limit})]
+
+
+def test_the_batched_draws_give_the_scalar_loops_rows():
+    """run_draws (every run of its draws in one batched loop) against run_draw (a scalar loop
+    per run), variants included: the same rows, to the last bit."""
+    from exo_afoftsmc.studies.monte_carlo.draw_runs import run_draws
+    from exo_afoftsmc.studies.monte_carlo.study import Study
+
+    study = Study(seed=4, n=4, duration=0.2,
+                  controllers=("afoftsmc", "csmc", "ftsmc", "afoftsmc+predict", "csmc+dob",
+                               "ftsmc+limit"))
+
+    def plain(rows):
+        return [{k: v for k, v in r.items() if k != "wall"} for r in rows]
+
+    batched = run_draws((study, (0, 1, 2, 3)))
+    assert [i for i, _ in batched] == [0, 1, 2, 3]
+    for index, rows in batched:
+        assert plain(rows) == plain(run_draw((study, index)))
+
+
+def test_a_draw_gives_the_same_rows_in_any_batch():
+    from exo_afoftsmc.studies.monte_carlo.draw_runs import run_draws
+    from exo_afoftsmc.studies.monte_carlo.study import Study
+
+    study = Study(seed=9, n=6, duration=0.1)
+    alone = dict(run_draws((study, (4,))))
+    together = dict(run_draws((study, (1, 4, 5))))
+
+    def plain(rows):
+        return [{k: v for k, v in r.items() if k != "wall"} for r in rows]
+
+    assert plain(together[4]) == plain(alone[4])

@@ -21,7 +21,14 @@ def _main(argv):
     return exc.value.code
 
 
-def test_runs_csv_grows_as_draws_finish(tmp_path, monkeypatch):
+@pytest.fixture
+def one_draw_per_task(monkeypatch):
+    """Tasks of one draw each, so that these tests see each draw finish (a study's tasks hold
+    up to MAX_DRAWS_PER_TASK draws; the results do not depend on it)."""
+    monkeypatch.setattr(execution, "MAX_DRAWS_PER_TASK", 1)
+
+
+def test_runs_csv_grows_as_draws_finish(tmp_path, monkeypatch, one_draw_per_task):
     out = tmp_path / "mc"
     lines_seen = []
     real = draw_runs.run_draws
@@ -37,7 +44,8 @@ def test_runs_csv_grows_as_draws_finish(tmp_path, monkeypatch):
     assert lines_seen == [0] + [1 + 3 * k for k in range(1, 5)]
 
 
-def test_an_interrupted_study_resumes_to_the_same_files(tmp_path, monkeypatch, capsys):
+def test_an_interrupted_study_resumes_to_the_same_files(tmp_path, monkeypatch, capsys,
+                                                        one_draw_per_task):
     whole = tmp_path / "whole"
     assert _main(ARGS + ["--output", str(whole)]) == 0
 
