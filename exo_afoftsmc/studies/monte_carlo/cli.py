@@ -229,6 +229,21 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None,
     except ExoError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
+    try:
+        with dask_executor(args.scheduler) if args.scheduler else nullcontext() as executor:
+            result = _run(args, study, record, output, argv, executor, progress, out)
+    except UsageError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    if result is None:
+        return 130
+    return 0
+
+
+def _run(args: argparse.Namespace, study: Study, record: dict[str, Any], output: Path,
+         argv: Sequence[str], executor, progress: bool | None, out: TextIO) -> Any:
+    """Run the study (``executor`` or the local pool), appending to runs.csv as draws finish;
+    write the outputs. None if interrupted (what finished stays in runs.csv)."""
     a, b = record["draws"]
     sweep, figures = bool(record["sweep"]), bool(record["figures"])
     shard = "" if (a, b) == (0, study.n) else f" (draws {a}:{b})"
@@ -242,17 +257,13 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None,
           + (f"; {len(finished)} draws done already" if finished else ""), file=out, flush=True)
     log = RunsLog(output / RUNS_FILE, finished)
     try:
-        with dask_executor(args.scheduler) if args.scheduler else nullcontext() as executor:
-            result = run_study(study, args.workers, sweep=sweep, show_progress=progress,
-                               executor=executor, draws=range(a, b), done=finished,
-                               on_draw=log.append)
+        result = run_study(study, args.workers, sweep=sweep, show_progress=progress,
+                           executor=executor, draws=range(a, b), done=finished,
+                           on_draw=log.append)
     except KeyboardInterrupt:
         print(f"\n{PROG}: interrupted; the draws that finished are in {output / RUNS_FILE}: "
               f"finish with exo_experiment --monte-carlo --resume {output}", file=sys.stderr)
-        return 130
-    except UsageError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
+        return None
     finally:
         log.close()
     report = write_outputs(result, output, command, figures=figures)
@@ -264,7 +275,7 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None,
     print(f"{PROG}: draws {result.mc_wall:.1f} s wall"
           + (f", sweep {result.sweep_wall:.1f} s" if result.sweep else "")
           + f"; report {report}", file=out)
-    return 0
+    return result
 
 
 if __name__ == "__main__":

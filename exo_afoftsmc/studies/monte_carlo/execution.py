@@ -85,7 +85,7 @@ def local_executor(workers: int) -> Executor | None:
 
 
 @contextmanager
-def dask_executor(address: str, timeout: float = 30.0) -> Iterator[Executor]:
+def dask_executor(address: str, timeout: float = 10.0) -> Iterator[Executor]:
     """The executor of the Dask cluster whose scheduler is at ``address`` (tcp://HOST:PORT)."""
     try:
         from distributed import Client
