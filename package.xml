@@ -33,7 +33,9 @@
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>mcap-ros2-support</exec_depend>
   <!-- exo_foxglove imports `foxglove` (PyPI foxglove-sdk), which has no rosdep key: setup.py's
-       install_requires brings it for pip installs; on a colcon install, pip install it. -->
+       install_requires brings it for pip installs; on a colcon install, pip install it.
+       The same holds for `numba` (the batched offline core's compiled RK4; optional: without
+       it the Monte-Carlo study integrates in numpy, with the same results). -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>

@@ -106,6 +106,9 @@ setup(
         'matplotlib',
         # exo_foxglove: the Foxglove WebSocket server (exo_afoftsmc/views/foxglove_bridge.py)
         'foxglove-sdk>=0.30,<0.31',
+        # the batched offline core's compiled RK4 (exo_afoftsmc/base/dynamics.py); without it
+        # the batch integrates in numpy, the same results about 4x slower
+        'numba',
         *ROS_WHEELS,
     ],
     extras_require={
@@ -113,12 +116,13 @@ setup(
         # pytest-rerunfailures serves the `flaky` marker of test_record.py; mcap-bag-parser
         # brings rosx_introspection, PlotJuggler's message parser (test_plotjuggler_parser.py,
         # test_layouts.py); websockets is the Foxglove client of test_foxglove_bridge.py;
-        # dask[distributed] serves the cluster test of the Monte-Carlo study.
+        # distributed (Dask) serves the cluster test of the Monte-Carlo study.
         'test': ['pytest', 'hypothesis', 'pytest-timeout', 'pytest-rerunfailures',
                  'colcon-common-extensions', 'mcap-bag-parser', 'websockets',
-                 'dask[distributed]'],
-        # Monte-Carlo studies on a Dask cluster (exo_experiment --monte-carlo --scheduler).
-        'cluster': ['dask[distributed]'],
+                 'distributed'],
+        # Monte-Carlo studies on a Dask cluster (exo_experiment --monte-carlo --scheduler):
+        # distributed brings dask.
+        'cluster': ['distributed'],
         # The OpenSim plant backend (plant parameter model: opensim, case `opensim`); its
         # Python API is a self-contained cp311 wheel, no system libraries needed.
         'opensim': ['opensim==4.6'],

@@ -39,12 +39,13 @@ import numpy as np  # noqa: E402
 
 import bags  # noqa: E402
 import foxglove_overhead  # noqa: E402
+import studies  # noqa: E402
 import rosloop  # noqa: E402
 from common import (BENCH, PYTHON, REPO, Section, bench_domain, children, fmt, load_text,  # noqa: E402
                     loadavg, machine, ratio, ros_env, run_json, verdict)
 
 SECTIONS = ("laws", "offline", "controller", "lockstep", "composed", "realtime", "robot",
-            "bags", "recorder", "analyzer", "foxglove")
+            "bags", "recorder", "analyzer", "foxglove", "studies")
 #: The core hot-path files this benchmark work may edit (``--before`` takes them from REV).
 #: (exo_reference/gait.py left the list when the gait-file work changed its interface: a
 #: ``--before`` older than that would mix two versions.)
@@ -787,6 +788,35 @@ class Bench:
         s.target("per-step time with / without the bridge", f"{fmt(res['ratio'], 3)}×", None)
         self.close(s)
 
+    def studies(self) -> None:
+        s = self.section("studies", "Studies at scale: the Monte-Carlo study on the batched core")
+        r = studies.measure(self.quick)
+        st = r["study"]
+        s.text(f"`exo_experiment --monte-carlo {st['draws']} --no-sweep` ({st['runs']} runs of "
+               f"{st['steps']} steps, the three laws, every draw's perturbations) on "
+               f"{st['workers']} local worker processes, each task's draws × laws in one "
+               "batched loop (`closed_loop.run_batch`), against the same runs one scalar "
+               "offline loop after the other in one process (`run_draw`, what the study ran "
+               "before the batched core). The rows of the two agree "
+               + ("to the last bit." if st["same_rows"] else "**not** (a bug)."))
+        s.text()
+        s.table(["how", "s", "run-steps/s", "time / serial"],
+                [["study, batched, 2 workers", f"{st['study_s']:.2f}",
+                  fmt(st["run_steps_per_s"], 0), fmt(ratio(st["study_s"], st["serial_s"]), 3)],
+                 ["the same runs, scalar, back to back", f"{st['serial_s']:.2f}",
+                  fmt(st["serial_run_steps_per_s"], 0), "1.000"]])
+        s.text()
+        s.text("One task (one process) of N/3 draws × the three laws, by batch size N:")
+        s.text()
+        s.table(["runs in the batch", "s", "run-steps/s"],
+                [[b["runs"], f"{b['s']:.2f}", fmt(b["run_steps_per_s"], 0)] for b in r["batches"]])
+        rel = ratio(st["study_s"], st["serial_s"])
+        s.target(f"{st['draws']}-draw study --no-sweep ≤ 0.1× its runs back to back",
+                 f"{fmt(rel, 3)}×", rel <= 0.1)
+        s.target("batched loop ≥ 300 k run-steps/s in aggregate",
+                 f"{fmt(st['run_steps_per_s'], 0)} run-steps/s", st["run_steps_per_s"] >= 3e5)
+        self.close(s)
+
 
 def _median_floor(floors: list[dict]) -> dict:
     keys = ("per_step_us", "rtt_us_median", "rtt_us_p99")
@@ -888,7 +918,7 @@ def main(argv: list[str] | None = None) -> int:
                      ("lockstep", bench.lockstep), ("composed", bench.composed),
                      ("realtime", bench.realtime), ("robot", bench.robot),
                      ("bags", bench.bags), ("recorder", bench.recorder), ("analyzer", bench.analyzer),
-                     ("foxglove", bench.foxglove)]
+                     ("foxglove", bench.foxglove), ("studies", bench.studies)]
             if "laws" in want or "offline" in want:
                 print("bench: core (laws/offline)", flush=True)
                 bench.core(want)

@@ -7,6 +7,7 @@ downward vertical (+ forward), q2 the knee flexion (+ = shank backward, 0 = stra
 from __future__ import annotations
 
 import math
+import types
 from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
 from typing import Sequence
@@ -88,6 +89,94 @@ def _with_rod(m: float, lc: float, inertia: float, rod_mass: float,
     return total, com, i_total
 
 
+def _acceleration(a, b, d, g1, g2, bd1, bd2, k1, k2, q1, q2, dq1, dq2, tau1, tau2):
+    """q̈ = M⁻¹ (τ − C q̇ − G − B q̇ − K q) of eq 3, for one leg of coefficients a, b, d, g1,
+    g2 (:meth:`LegDynamics._set_coefficients`), damping bd and stiffness k.
+
+    The formula is written once; :func:`_bound` gives it its ``sin``/``cos``: math's for
+    floats, numpy's for (B,) arrays, and math's again inside the compiled batch kernel. The
+    terms are those of :meth:`LegDynamics.mass_terms`, :meth:`~LegDynamics.coriolis_terms`
+    and :meth:`~LegDynamics.gravity_terms`, in the same operations."""
+    bc, h = b * cos(q2), b * sin(q2)                                  # noqa: F821 - bound
+    m11, m12, m22 = a + d + 2.0 * bc, -(d + bc), d                    # M(q)
+    c1, c2 = h * (dq2 * dq2 - 2.0 * dq1 * dq2), h * dq1 * dq1         # C(q, q̇) q̇
+    s12 = g2 * sin(q1 - q2)                                           # noqa: F821 - bound
+    gq1, gq2 = g1 * sin(q1) + s12, -s12                               # noqa: F821 - G(q)
+    r1 = tau1 - c1 - gq1 - bd1 * dq1 - k1 * q1
+    r2 = tau2 - c2 - gq2 - bd2 * dq2 - k2 * q2
+    det = m11 * m22 - m12 * m12
+    return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+
+
+def _rk4(a, b, d, g1, g2, bd1, bd2, k1, k2, q1, q2, w1, w2, t1, t2, h, substeps):
+    """``substeps`` classic RK4 steps of length h of one leg with τ = (t1, t2) held; the state
+    after them. ``acceleration`` is bound by :func:`_bound` (the formula of its flavour)."""
+    half, sixth = 0.5 * h, h / 6.0
+    for _ in range(substeps):
+        a1, b1 = acceleration(a, b, d, g1, g2, bd1, bd2, k1, k2,           # noqa: F821
+                              q1, q2, w1, w2, t1, t2)
+        k2q1, k2q2 = w1 + half * a1, w2 + half * b1
+        a2, b2 = acceleration(a, b, d, g1, g2, bd1, bd2, k1, k2,           # noqa: F821
+                              q1 + half * w1, q2 + half * w2, k2q1, k2q2, t1, t2)
+        k3q1, k3q2 = w1 + half * a2, w2 + half * b2
+        a3, b3 = acceleration(a, b, d, g1, g2, bd1, bd2, k1, k2,           # noqa: F821
+                              q1 + half * k2q1, q2 + half * k2q2, k3q1, k3q2, t1, t2)
+        k4q1, k4q2 = w1 + h * a3, w2 + h * b3
+        a4, b4 = acceleration(a, b, d, g1, g2, bd1, bd2, k1, k2,           # noqa: F821
+                              q1 + h * k3q1, q2 + h * k3q2, k4q1, k4q2, t1, t2)
+        q1 = q1 + sixth * (w1 + 2.0 * k2q1 + 2.0 * k3q1 + k4q1)
+        q2 = q2 + sixth * (w2 + 2.0 * k2q2 + 2.0 * k3q2 + k4q2)
+        w1 = w1 + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        w2 = w2 + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+    return q1, q2, w1, w2
+
+
+def _bound(fn, **names):
+    """``fn`` with the global ``names`` bound to these values (one source, several flavours)."""
+    return types.FunctionType(fn.__code__, {**fn.__globals__, **names}, fn.__name__,
+                              fn.__defaults__, fn.__closure__)
+
+
+_ACC_FLOATS = _bound(_acceleration, sin=math.sin, cos=math.cos)
+_RK4_FLOATS = _bound(_rk4, acceleration=_ACC_FLOATS)
+_ACC_ARRAYS = _bound(_acceleration, sin=np.sin, cos=np.cos)
+_RK4_ARRAYS = _bound(_rk4, acceleration=_ACC_ARRAYS)
+
+
+def _compiled_rk4_rows():
+    """The batch RK4 compiled by numba (the same :func:`_rk4` and :func:`_acceleration`, a
+    loop over the runs around them), or None without numba. Compiled on first use and cached
+    on disk, so a process pays the compilation once per install."""
+    try:
+        import numba
+    except ImportError:
+        return None
+    acc = numba.njit(cache=True)(_bound(_acceleration, sin=math.sin, cos=math.cos))
+    rk4 = numba.njit(cache=True)(_bound(_rk4, acceleration=acc))
+
+    def rows(coef, x, tau, h, substeps):
+        out = np.empty_like(x)
+        for i in range(x.shape[0]):
+            c = coef[i]
+            out[i, 0], out[i, 1], out[i, 2], out[i, 3] = rk4(
+                c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8],
+                x[i, 0], x[i, 1], x[i, 2], x[i, 3], tau[i, 0], tau[i, 1], h[i], substeps)
+        return out
+
+    return numba.njit(cache=True)(rows)
+
+
+_RK4_ROWS = None
+_RK4_ROWS_LOADED = False
+
+
+def _rk4_rows():
+    global _RK4_ROWS, _RK4_ROWS_LOADED
+    if not _RK4_ROWS_LOADED:
+        _RK4_ROWS, _RK4_ROWS_LOADED = _compiled_rk4_rows(), True
+    return _RK4_ROWS
+
+
 class _Floats:
     """One state as Python floats (math.sin): the nodes' fast path."""
 
@@ -124,12 +213,19 @@ class _Arrays:
 
     @staticmethod
     def stack(*columns: np.ndarray) -> np.ndarray:
-        return np.stack(np.broadcast_arrays(*columns), axis=-1)
+        out = np.empty(np.broadcast_shapes(*(np.shape(c) for c in columns)) + (len(columns),))
+        for i, column in enumerate(columns):
+            out[..., i] = column
+        return out
 
     @staticmethod
     def matrix(m11: np.ndarray, m12: np.ndarray, m22: np.ndarray) -> np.ndarray:
-        m11, m12, m22 = np.broadcast_arrays(m11, m12, m22)
-        return np.stack((np.stack((m11, m12), axis=-1), np.stack((m12, m22), axis=-1)), axis=-2)
+        out = np.empty(np.broadcast_shapes(np.shape(m11), np.shape(m12), np.shape(m22)) + (2, 2))
+        out[..., 0, 0] = m11
+        out[..., 0, 1] = m12
+        out[..., 1, 0] = m12
+        out[..., 1, 1] = m22
+        return out
 
     select = staticmethod(np.where)
 
@@ -221,49 +317,37 @@ class LegDynamics:
     def energy(self, x: np.ndarray) -> float:
         return self.kinetic(x[:2], x[2:]) + self.potential(x[:2])
 
+    def _coefficients(self) -> tuple:
+        (bd1, bd2), (k1, k2) = self.damping, self.stiffness
+        return self.a, self.b, self.d, self.g1, self.g2, bd1, bd2, k1, k2
+
     def acceleration(self, q1, q2, dq1, dq2, tau1, tau2) -> tuple:
-        """q̈ = M⁻¹ (τ − C q̇ − G − B q̇ − K q), floats for one leg, (B,) arrays for a batch.
+        """q̈ = M⁻¹ (τ − C q̇ − G − B q̇ − K q) (:func:`_acceleration`), floats for one leg, (B,)
+        arrays for a batch."""
+        acc = _ACC_FLOATS if self._kind is _Floats else _ACC_ARRAYS
+        return acc(*self._coefficients(), q1, q2, dq1, dq2, tau1, tau2)
 
-        The RK4 plant evaluates this 4 × ``substeps`` times per period, so the terms of
-        :meth:`mass_terms`, :meth:`coriolis_terms` and :meth:`gravity_terms` are written out
-        here, in the same operations (results bit-identical to calling them).
-        """
-        b, d, sin = self.b, self.d, self._sin
-        bc, h = b * self._cos(q2), b * sin(q2)
-        m11, m12, m22 = self.a + d + 2.0 * bc, -(d + bc), d              # M(q)
-        c1, c2 = h * (dq2 * dq2 - 2.0 * dq1 * dq2), h * dq1 * dq1        # C(q, q̇) q̇
-        s12 = self.g2 * sin(q1 - q2)
-        g1, g2 = self.g1 * sin(q1) + s12, -s12                            # G(q)
-        (b1, b2), (k1, k2) = self.damping, self.stiffness
-        r1 = tau1 - c1 - g1 - b1 * dq1 - k1 * q1
-        r2 = tau2 - c2 - g2 - b2 * dq2 - k2 * q2
-        det = m11 * m22 - m12 * m12
-        return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
-
-    def rk4_step(self, x: np.ndarray, tau: np.ndarray, dt: float, substeps: int) -> np.ndarray:
+    def rk4_step(self, x: np.ndarray, tau: np.ndarray, dt, substeps: int) -> np.ndarray:
         """Integrate the continuous model over ``dt`` with τ held, RK4 with ``substeps``.
 
-        One leg: ``x`` (4,), ``tau`` (2,); a batch: ``x`` (B, 4), ``tau`` (B, 2), each row
-        integrated exactly as the one-leg call would (elementwise)."""
-        kind = self._kind
-        q1, q2, w1, w2 = kind.columns(x)
-        t1, t2 = kind.columns(tau)
-        h = dt / substeps
-        half, sixth = 0.5 * h, h / 6.0
-        acc = self.acceleration
-        for _ in range(substeps):
-            a1, b1 = acc(q1, q2, w1, w2, t1, t2)
-            k2q1, k2q2 = w1 + half * a1, w2 + half * b1
-            a2, b2 = acc(q1 + half * w1, q2 + half * w2, k2q1, k2q2, t1, t2)
-            k3q1, k3q2 = w1 + half * a2, w2 + half * b2
-            a3, b3 = acc(q1 + half * k2q1, q2 + half * k2q2, k3q1, k3q2, t1, t2)
-            k4q1, k4q2 = w1 + h * a3, w2 + h * b3
-            a4, b4 = acc(q1 + h * k3q1, q2 + h * k3q2, k4q1, k4q2, t1, t2)
-            q1 = q1 + sixth * (w1 + 2.0 * k2q1 + 2.0 * k3q1 + k4q1)
-            q2 = q2 + sixth * (w2 + 2.0 * k2q2 + 2.0 * k3q2 + k4q2)
-            w1 = w1 + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            w2 = w2 + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-        return kind.stack(q1, q2, w1, w2)
+        One leg: ``x`` (4,), ``tau`` (2,), Python floats. A batch: ``x`` (B, 4), ``tau``
+        (B, 2), ``dt`` a float or (B,): each row integrated exactly as the one-leg call
+        would, by the numba-compiled kernel when numba is installed, else in numpy arrays."""
+        if self._kind is _Floats:
+            q1, q2, w1, w2 = np.asarray(x, dtype=float).tolist()
+            t1, t2 = np.asarray(tau, dtype=float).tolist()
+            return np.array(_RK4_FLOATS(*self._coefficients(), q1, q2, w1, w2, t1, t2,
+                                        dt / substeps, substeps))
+        x = np.ascontiguousarray(x, dtype=float)
+        tau = np.ascontiguousarray(tau, dtype=float)
+        h = np.broadcast_to(np.asarray(dt, dtype=float) / substeps, (x.shape[0],))
+        kernel = _rk4_rows() if x.ndim == 2 else None
+        if kernel is not None:
+            coef = np.ascontiguousarray(np.broadcast_to(
+                np.stack(np.broadcast_arrays(*self._coefficients()), axis=-1), (x.shape[0], 9)))
+            return kernel(coef, x, tau, np.ascontiguousarray(h), int(substeps))
+        return _Arrays.stack(*_RK4_ARRAYS(*self._coefficients(), *_Arrays.columns(x),
+                                          *_Arrays.columns(tau), h, substeps))
 
 
 DISCRETIZATIONS = ("euler", "lagrangian")

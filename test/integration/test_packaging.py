@@ -56,11 +56,11 @@ EXEC_DEPENDS = {
 TEST_DEPENDS = {'python3-pytest', 'python3-pytest-timeout', 'python3-hypothesis',
                 'python3-colcon-common-extensions'}
 INSTALL_REQUIRES = {
-    'numpy', 'pyyaml', 'mcap', 'rosbags', 'zstandard', 'matplotlib', 'foxglove-sdk',
+    'numpy', 'pyyaml', 'mcap', 'rosbags', 'zstandard', 'matplotlib', 'foxglove-sdk', 'numba',
     'ros-jazzy-rclpy', 'ros-jazzy-common-interfaces',
 }
 TEST_EXTRA = {'pytest', 'hypothesis', 'pytest-timeout', 'pytest-rerunfailures',
-              'colcon-common-extensions', 'mcap-bag-parser', 'websockets', 'dask'}
+              'colcon-common-extensions', 'mcap-bag-parser', 'websockets', 'distributed'}
 # Each top-level module the packages import from outside the tree and the standard library,
 # with its rosdep key in package.xml (rosdistro rosdep/python.yaml; ROS packages by name).
 # None: rosdep has no key for that Python module; it comes with the keyed one named after it.
@@ -76,6 +76,7 @@ IMPORT_KEYS = {
     'opensim': None,        # the `opensim` extra of setup.py (a PyPI wheel, no rosdep key)
     'foxglove': None,       # foxglove-sdk (PyPI, no rosdep key): install_requires
     'distributed': None,    # dask.distributed: the `cluster` extra (exo_experiment --scheduler)
+    'numba': None,          # PyPI (package.xml says so): install_requires
 }
 OPTIONAL_EXTRAS = {'opensim': 'opensim', 'distributed': 'cluster'}
 SOURCE_PACKAGES = ('exo_afoftsmc', 'exo_plant_sim', 'exo_reference')

@@ -235,3 +235,31 @@ def test_a_batch_row_does_not_depend_on_its_companions(method):
     for lo, hi in ((0, 1), (5, 8), (13, 50), (63, 64)):
         assert np.array_equal(model.predict(x[lo:hi], u[lo:hi]), full[lo:hi])
     assert np.array_equal(model.predict(x[::-1], u[::-1])[::-1], full)
+
+
+def test_the_three_flavours_of_the_rk4_formula_agree():
+    """One RK4 formula (_rk4/_acceleration), three bindings: Python floats (the nodes), numpy
+    arrays (the batch without numba) and the numba kernel (the batch): per row the same state,
+    to 1e-12 (bit for bit where the platform's sin/cos agree)."""
+    from exo_afoftsmc.base import dynamics
+
+    rng = np.random.default_rng(3)
+    params = [LegParams.anthropometric(h, m).scaled(s, 1.0, 1.0)
+              for h, m, s in zip(rng.uniform(1.5, 2.0, 6), rng.uniform(50, 100, 6),
+                                 rng.uniform(0.8, 1.2, 6))]
+    params = [LegParams(**{**p.__dict__, "damping": (0.5 * i, 0.2), "stiffness": (1.0, 0.1 * i)})
+              for i, p in enumerate(params)]
+    x = np.column_stack([rng.uniform(-0.5, 1.5, 6), rng.uniform(0.0, 2.0, 6),
+                         rng.uniform(-3, 3, 6), rng.uniform(-3, 3, 6)])
+    tau = rng.uniform(-50, 50, (6, 2))
+    leg = LegDynamics.batch(params)
+    kernel = dynamics._rk4_rows()
+    assert kernel is not None, "numba is an install requirement"
+    compiled = leg.rk4_step(x, tau, 0.001, 10)
+    arrays = np.column_stack(dynamics._RK4_ARRAYS(*leg._coefficients(), *x.T, *tau.T,
+                                                  np.full(6, 0.0001), 10))
+    floats = np.array([LegDynamics(p).rk4_step(x[i], tau[i], 0.001, 10)
+                       for i, p in enumerate(params)])
+    assert np.max(np.abs(compiled - floats)) <= 1e-12
+    assert np.max(np.abs(arrays - floats)) <= 1e-12
+    assert not np.array_equal(floats, x)

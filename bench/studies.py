@@ -1,0 +1,75 @@
+"""Studies at scale: the Monte-Carlo study on the batched offline core against the same runs
+one scalar offline loop at a time, back to back in one process (the baseline), and the batched
+loop's throughput at several batch sizes.
+
+    python bench/studies.py [--quick]
+
+Also a section of bench/run.py (``--only studies``). Nothing here asserts on timing.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+STEPS_PER_S = 1000.0
+
+
+def study_vs_serial(draws: int, duration: float, workers: int) -> dict:
+    """Seconds for a ``draws``-draw study (--no-sweep, ``workers`` local processes, batched),
+    and for its runs one scalar loop at a time in this process; the rows must agree."""
+    from exo_afoftsmc.studies.monte_carlo.draw_runs import run_draw
+    from exo_afoftsmc.studies.monte_carlo.execution import run_study
+    from exo_afoftsmc.studies.monte_carlo.study import Study
+
+    study = Study(seed=1, n=draws, duration=duration)
+    t0 = time.perf_counter()
+    result = run_study(study, workers, sweep=False, show_progress=False)
+    batched = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    serial_rows = [r for i in range(draws) for r in run_draw((study, i))]
+    serial = time.perf_counter() - t0
+
+    def plain(rows):
+        return [{k: v for k, v in r.items() if k != "wall"} for r in rows]
+
+    runs = len(result.rows)
+    steps = int(round(duration * STEPS_PER_S))
+    return {"draws": draws, "runs": runs, "steps": steps, "workers": workers,
+            "study_s": batched, "serial_s": serial, "same_rows": plain(result.rows) == plain(serial_rows),
+            "run_steps_per_s": runs * steps / batched,
+            "serial_run_steps_per_s": runs * steps / serial}
+
+
+def batch_sizes(sizes: list[int], duration: float) -> list[dict]:
+    """One process: run-steps/s of one task of ``size // 3`` draws × the three laws."""
+    from exo_afoftsmc.studies.monte_carlo.draw_runs import run_draws
+    from exo_afoftsmc.studies.monte_carlo.study import Study
+
+    out = []
+    for size in sizes:
+        draws = max(1, size // 3)
+        study = Study(seed=2, n=draws, duration=duration)
+        t0 = time.perf_counter()
+        run_draws((study, tuple(range(draws))))
+        wall = time.perf_counter() - t0
+        out.append({"runs": 3 * draws, "s": wall,
+                    "run_steps_per_s": 3 * draws * duration * STEPS_PER_S / wall})
+    return out
+
+
+def measure(quick: bool = False) -> dict:
+    draws, duration = (30, 1.0) if quick else (120, 3.0)
+    return {"study": study_vs_serial(draws, duration, 2),
+            "batches": batch_sizes([3, 30, 180] if quick else [3, 60, 180, 360], duration)}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true")
+    print(json.dumps(measure(ap.parse_args().quick), indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
