@@ -42,19 +42,38 @@ def study_vs_serial(draws: int, duration: float, workers: int) -> dict:
 
 
 def batch_sizes(sizes: list[int], duration: float) -> list[dict]:
-    """One process: run-steps/s of one task of ``size // 3`` draws × the three laws."""
-    from exo_afoftsmc.studies.monte_carlo.draw_runs import run_draws
+    """One process: one task of ``size // 3`` draws × the three laws; its wall time, and the
+    part of it spent in the batched loop itself (``run_batch``; the rest builds the runs'
+    scenarios and computes their metrics)."""
+    from exo_afoftsmc.studies.monte_carlo import draw_runs
     from exo_afoftsmc.studies.monte_carlo.study import Study
 
-    out = []
-    for size in sizes:
-        draws = max(1, size // 3)
-        study = Study(seed=2, n=draws, duration=duration)
+    real = draw_runs.run_batch
+    spent = []
+
+    def timed(*args, **kwargs):
         t0 = time.perf_counter()
-        run_draws((study, tuple(range(draws))))
-        wall = time.perf_counter() - t0
-        out.append({"runs": 3 * draws, "s": wall,
-                    "run_steps_per_s": 3 * draws * duration * STEPS_PER_S / wall})
+        try:
+            return real(*args, **kwargs)
+        finally:
+            spent.append(time.perf_counter() - t0)
+
+    out = []
+    draw_runs.run_batch = timed
+    try:
+        for size in sizes:
+            draws = max(1, size // 3)
+            study = Study(seed=2, n=draws, duration=duration)
+            spent.clear()
+            t0 = time.perf_counter()
+            draw_runs.run_draws((study, tuple(range(draws))))
+            wall = time.perf_counter() - t0
+            run_steps = 3 * draws * duration * STEPS_PER_S
+            out.append({"runs": 3 * draws, "s": wall, "loop_s": sum(spent),
+                        "run_steps_per_s": run_steps / wall,
+                        "loop_run_steps_per_s": run_steps / sum(spent)})
+    finally:
+        draw_runs.run_batch = real
     return out
 
 
