@@ -83,7 +83,36 @@ def measure(domain: int, env_for, work: Path, duration: float, pairs: int) -> di
     without, with_ = float(np.median(runs["without"])), float(np.median(runs["with"]))
     return {"per_step_us": runs, "median_without_us": without, "median_with_us": with_,
             "ratio": ratio(with_, without), "frames_received": frames,
-            "duration_s": duration, "pairs": pairs}
+            "duration_s": duration, "pairs": pairs,
+            "realtime": realtime(domain, env_for, work, duration, pairs)}
+
+
+def realtime(domain: int, env_for, work: Path, duration: float, pairs: int) -> list[dict]:
+    """Real-time runs (1 kHz wall clock, CSMC) without and with the bridge and a subscribed
+    client, alternating: the plant's missed periods and state→command latency of each."""
+    out_rows = []
+    for i in range(pairs):
+        for tag in ("without", "with"):
+            out = work / f"foxglove_rt_{tag}_{i}"
+            extra = ("--foxglove", "0") if tag == "with" else ()
+            client = Client(out / "logs" / "csmc_nominal" / "foxglove.log", 120 + 30 * duration)
+            if extra:
+                client.start()
+            try:
+                res = rosloop.experiment("csmc", "nominal", duration, domain, env_for, out,
+                                         time_mode="realtime", extra=extra)
+            finally:
+                client.done = True
+            if extra:
+                client.join(timeout=10)
+            st = res.get("plant_stats", {})
+            ran = max(1, int(st.get("step", res.get("steps", 1))))
+            out_rows.append({"bridge": tag == "with", "ran": ran,
+                             "missed": int(st.get("missed_periods", 0)),
+                             "latency_us_p50": st.get("latency_us_p50"),
+                             "latency_us_p99": st.get("latency_us_p99"),
+                             "frames": client.frames if extra else None})
+    return out_rows
 
 
 def report(res: dict) -> str:

@@ -785,7 +785,23 @@ class Bench:
         s.table(["run", "µs/step (median)", "runs"],
                 [["without exo_foxglove", fmt(res["median_without_us"]), pairs],
                  ["with exo_foxglove + client", fmt(res["median_with_us"]), pairs]])
+        s.text()
+        s.text("The lockstep loop is CPU-bound: on these 2 cores the bridge and its client are "
+               "two more busy processes beside the four of the loop. In real time (1 kHz wall "
+               "clock, CSMC, the plant's zero-order hold) what counts is whether a command "
+               "still arrives within its period:")
+        s.text()
+        rt = res["realtime"]
+        s.table(["run", "missed periods", "miss rate", "latency p50 µs", "p99 µs"],
+                [["with exo_foxglove + client" if r["bridge"] else "without exo_foxglove",
+                  f"{r['missed']} of {r['ran']}", f"{100 * r['missed'] / r['ran']:.3f} %",
+                  r["latency_us_p50"], r["latency_us_p99"]] for r in rt])
         s.target("per-step time with / without the bridge", f"{fmt(res['ratio'], 3)}×", None)
+        def rate(bridge):
+            rows = [r for r in rt if r["bridge"] == bridge]
+            return 100 * sum(r["missed"] for r in rows) / max(1, sum(r["ran"] for r in rows))
+        s.target("real time: missed periods with / without the bridge",
+                 f"{rate(True):.3f} % / {rate(False):.3f} %", None)
         self.close(s)
 
     def studies(self) -> None:
