@@ -60,29 +60,40 @@ class Client(threading.Thread):
                     return
 
 
-def measure(domain: int, env_for, work: Path, duration: float, pairs: int) -> dict:
-    """Alternating runs without and with the bridge; per-step wall times [µs] of each."""
-    runs: dict[str, list[float]] = {"without": [], "with": []}
-    frames = []
+def _alternating(controller: str, time_mode: str, domain: int, env_for, work: Path,
+                 duration: float, pairs: int) -> list[tuple[bool, dict, int | None]]:
+    """``pairs`` × (a run without the bridge, one with it and a subscribed client):
+    (bridge?, the run's figures, frames the client received) each, in the order run."""
+    runs = []
     for i in range(pairs):
-        for tag in ("without", "with"):
-            out = work / f"foxglove_{tag}_{i}"
-            extra = ("--foxglove", "0") if tag == "with" else ()
-            client = Client(out / "logs" / "afoftsmc_nominal" / "foxglove.log", 120 + 30 * duration)
-            if extra:
+        for bridge in (False, True):
+            out = work / f"foxglove_{time_mode}_{'with' if bridge else 'without'}_{i}"
+            extra = ("--foxglove", "0") if bridge else ()
+            client = Client(out / "logs" / f"{controller}_nominal" / "foxglove.log",
+                            120 + 30 * duration)
+            if bridge:
                 client.start()
             try:
-                res = rosloop.experiment("afoftsmc", "nominal", duration, domain, env_for, out,
-                                         extra=extra)
+                res = rosloop.experiment(controller, "nominal", duration, domain, env_for, out,
+                                         time_mode=time_mode, extra=extra)
             finally:
                 client.done = True
-            if extra:
+            if bridge:
                 client.join(timeout=10)
-                frames.append(client.frames)
-            runs[tag].append(res["per_step_us"])
+            runs.append((bridge, res, client.frames if bridge else None))
+    return runs
+
+
+def measure(domain: int, env_for, work: Path, duration: float, pairs: int) -> dict:
+    """Lockstep AFOFTSMC runs without and with the bridge, alternating: per-step wall times
+    [µs]; and :func:`realtime`."""
+    lockstep = _alternating("afoftsmc", "lockstep", domain, env_for, work, duration, pairs)
+    runs = {tag: [res["per_step_us"] for bridge, res, _ in lockstep if bridge == (tag == "with")]
+            for tag in ("without", "with")}
     without, with_ = float(np.median(runs["without"])), float(np.median(runs["with"]))
     return {"per_step_us": runs, "median_without_us": without, "median_with_us": with_,
-            "ratio": ratio(with_, without), "frames_received": frames,
+            "ratio": ratio(with_, without),
+            "frames_received": [frames for bridge, _, frames in lockstep if bridge],
             "duration_s": duration, "pairs": pairs,
             "realtime": realtime(domain, env_for, work, duration, pairs)}
 
@@ -90,29 +101,15 @@ def measure(domain: int, env_for, work: Path, duration: float, pairs: int) -> di
 def realtime(domain: int, env_for, work: Path, duration: float, pairs: int) -> list[dict]:
     """Real-time runs (1 kHz wall clock, CSMC) without and with the bridge and a subscribed
     client, alternating: the plant's missed periods and state→command latency of each."""
-    out_rows = []
-    for i in range(pairs):
-        for tag in ("without", "with"):
-            out = work / f"foxglove_rt_{tag}_{i}"
-            extra = ("--foxglove", "0") if tag == "with" else ()
-            client = Client(out / "logs" / "csmc_nominal" / "foxglove.log", 120 + 30 * duration)
-            if extra:
-                client.start()
-            try:
-                res = rosloop.experiment("csmc", "nominal", duration, domain, env_for, out,
-                                         time_mode="realtime", extra=extra)
-            finally:
-                client.done = True
-            if extra:
-                client.join(timeout=10)
-            st = res.get("plant_stats", {})
-            ran = max(1, int(st.get("step", res.get("steps", 1))))
-            out_rows.append({"bridge": tag == "with", "ran": ran,
-                             "missed": int(st.get("missed_periods", 0)),
-                             "latency_us_p50": st.get("latency_us_p50"),
-                             "latency_us_p99": st.get("latency_us_p99"),
-                             "frames": client.frames if extra else None})
-    return out_rows
+    rows = []
+    for bridge, res, frames in _alternating("csmc", "realtime", domain, env_for, work,
+                                            duration, pairs):
+        st = res.get("plant_stats", {})
+        rows.append({"bridge": bridge, "ran": max(1, int(st.get("step", res.get("steps", 1)))),
+                     "missed": int(st.get("missed_periods", 0)),
+                     "latency_us_p50": st.get("latency_us_p50"),
+                     "latency_us_p99": st.get("latency_us_p99"), "frames": frames})
+    return rows
 
 
 def report(res: dict) -> str:

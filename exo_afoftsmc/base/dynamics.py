@@ -273,6 +273,8 @@ class LegDynamics:
         self.g2 = p.g * p.m2 * p.lc2
         self.damping = p.damping
         self.stiffness = p.stiffness
+        (bd1, bd2), (k1, k2) = p.damping, p.stiffness
+        self._coef = (self.a, self.b, self.d, self.g1, self.g2, bd1, bd2, k1, k2)
         self._kind = kind
         self._sin, self._cos = kind.sin, kind.cos
 
@@ -318,8 +320,8 @@ class LegDynamics:
         return self.kinetic(x[:2], x[2:]) + self.potential(x[:2])
 
     def _coefficients(self) -> tuple:
-        (bd1, bd2), (k1, k2) = self.damping, self.stiffness
-        return self.a, self.b, self.d, self.g1, self.g2, bd1, bd2, k1, k2
+        """The coefficients :func:`_acceleration` takes, in its order."""
+        return self._coef
 
     def acceleration(self, q1, q2, dq1, dq2, tau1, tau2) -> tuple:
         """q̈ = M⁻¹ (τ − C q̇ − G − B q̇ − K q) (:func:`_acceleration`), floats for one leg, (B,)
