@@ -830,14 +830,21 @@ class Bench:
         s.table(["runs in the batch", "task s", "task run-steps/s", "loop s", "loop run-steps/s"],
                 [[b["runs"], f"{b['s']:.2f}", fmt(b["run_steps_per_s"], 0), f"{b['loop_s']:.2f}",
                   fmt(b["loop_run_steps_per_s"], 0)] for b in r["batches"]])
+        bc = r["both_cores"]
+        s.text()
+        s.text(f"Both cores at once: {bc['processes']} such tasks of {bc['runs_each']} runs in "
+               f"{bc['processes']} processes (what the study's two workers do): loops "
+               + ", ".join(f"{x:.2f}" for x in bc["loop_s"]) + " s, tasks "
+               + ", ".join(f"{x:.2f}" for x in bc["task_s"]) + " s; in aggregate "
+               f"{fmt(bc['loop_run_steps_per_s'], 0)} run-steps/s for the batched loop, "
+               f"{fmt(bc['task_run_steps_per_s'], 0)} with the set-up.")
         rel = ratio(st["study_s"], st["serial_s"])
         s.target(f"{st['draws']}-draw study --no-sweep ≤ 0.1× its runs back to back",
                  f"{fmt(rel, 3)}×", rel <= 0.1)
-        loop = max(b["loop_run_steps_per_s"] for b in r["batches"])
         s.target("batched loop ≥ 300 k run-steps/s in aggregate",
-                 f"loop alone {fmt(loop, 0)} run-steps/s per process (one core); the whole "
-                 f"study {fmt(st['run_steps_per_s'], 0)} on 2 workers, set-up included",
-                 loop >= 3e5)
+                 f"{fmt(bc['loop_run_steps_per_s'], 0)} run-steps/s (the loop on both cores); "
+                 f"the whole study {fmt(st['run_steps_per_s'], 0)}, set-up included",
+                 bc["loop_run_steps_per_s"] >= 3e5)
         self.close(s)
 
 

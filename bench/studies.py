@@ -77,10 +77,29 @@ def batch_sizes(sizes: list[int], duration: float) -> list[dict]:
     return out
 
 
+def _timed_task(args: tuple[int, int, float]) -> dict:
+    return batch_sizes([args[1]], args[2])[0]
+
+
+def both_cores(size: int, duration: float, processes: int = 2) -> dict:
+    """``processes`` tasks of ``size`` runs at once, one per core (as the study's two workers
+    run them): the loops' run-steps per second of the slowest loop, summed."""
+    import multiprocessing
+
+    with multiprocessing.get_context().Pool(processes) as pool:
+        tasks = pool.map(_timed_task, [(i, size, duration) for i in range(processes)])
+    run_steps = sum(3 * max(1, size // 3) * duration * STEPS_PER_S for _ in tasks)
+    return {"processes": processes, "runs_each": size, "loop_s": [t["loop_s"] for t in tasks],
+            "task_s": [t["s"] for t in tasks],
+            "loop_run_steps_per_s": run_steps / max(t["loop_s"] for t in tasks),
+            "task_run_steps_per_s": run_steps / max(t["s"] for t in tasks)}
+
+
 def measure(quick: bool = False) -> dict:
     draws, duration = (30, 1.0) if quick else (120, 3.0)
     return {"study": study_vs_serial(draws, duration, 2),
-            "batches": batch_sizes([3, 30, 180] if quick else [3, 60, 180, 360], duration)}
+            "batches": batch_sizes([3, 30, 180] if quick else [3, 60, 180, 360], duration),
+            "both_cores": both_cores(90 if quick else 180, duration)}
 
 
 def main() -> int:

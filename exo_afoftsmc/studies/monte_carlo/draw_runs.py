@@ -207,9 +207,13 @@ def _batched_rows(study: Study, runs: Mapping[tuple, tuple[str, str, dict, int]]
     """The row of every run (key -> row), the batchable ones in one batch."""
     rows: dict[tuple, dict[str, Any]] = {}
     batch = []      # (key, label, gait, plant, controller overrides, sensor config, seed)
+    worlds: dict[str, tuple] = {}      # the controllers of a draw share its gait and plant
     for key, (label, law, run_params, index) in runs.items():
         scenario = _scenario(law, run_params, study.duration, "nominal")
-        gait, plant, steps = scenario.build_world()
+        world = repr([sorted(scenario.core(part).items()) for part in ("plant", "reference")])
+        if world not in worlds:
+            worlds[world] = scenario.build_world()
+        gait, plant, steps = worlds[world]
         if type(plant) is not Plant or type(gait) is not GaitReference:
             rows[key] = run_one(law, run_params, study.duration,
                                 noise_seed=seed_sequence(study.seed, index, 1), label=label)
