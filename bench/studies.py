@@ -61,6 +61,8 @@ def batch_sizes(sizes: list[int], duration: float) -> list[dict]:
     out = []
     draw_runs.run_batch = timed
     try:
+        # warm-up: the first batch of a process loads the compiled RK4 from numba's cache
+        draw_runs.run_draws((Study(seed=2, n=1, duration=0.01), (0,)))
         for size in sizes:
             draws = max(1, size // 3)
             study = Study(seed=2, n=draws, duration=duration)

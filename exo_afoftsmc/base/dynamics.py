@@ -170,7 +170,9 @@ _RK4_ROWS = None
 _RK4_ROWS_LOADED = False
 
 
-def _rk4_rows():
+def compiled_rk4():
+    """The compiled batch RK4 (loaded once per process; None without numba). A process that
+    forks workers can load it first, so that they inherit it instead of each loading it."""
     global _RK4_ROWS, _RK4_ROWS_LOADED
     if not _RK4_ROWS_LOADED:
         _RK4_ROWS, _RK4_ROWS_LOADED = _compiled_rk4_rows(), True
@@ -340,14 +342,15 @@ class LegDynamics:
             t1, t2 = np.asarray(tau, dtype=float).tolist()
             return np.array(_RK4_FLOATS(*self._coefficients(), q1, q2, w1, w2, t1, t2,
                                         dt / substeps, substeps))
-        x = np.ascontiguousarray(x, dtype=float)
-        tau = np.ascontiguousarray(tau, dtype=float)
+        x = np.array(x, dtype=float)
+        tau = np.array(tau, dtype=float)
         h = np.broadcast_to(np.asarray(dt, dtype=float) / substeps, (x.shape[0],))
-        kernel = _rk4_rows() if x.ndim == 2 else None
+        kernel = compiled_rk4() if x.ndim == 2 else None
         if kernel is not None:
-            coef = np.ascontiguousarray(np.broadcast_to(
+            # fresh C-contiguous writable float arrays: one signature, compiled once
+            coef = np.array(np.broadcast_to(
                 np.stack(np.broadcast_arrays(*self._coefficients()), axis=-1), (x.shape[0], 9)))
-            return kernel(coef, x, tau, np.ascontiguousarray(h), int(substeps))
+            return kernel(coef, x, tau, np.array(h), int(substeps))
         return _Arrays.stack(*_RK4_ARRAYS(*self._coefficients(), *_Arrays.columns(x),
                                           *_Arrays.columns(tau), h, substeps))
 

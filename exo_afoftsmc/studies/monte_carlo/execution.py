@@ -20,6 +20,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Sequence, TextIO
 
+from exo_afoftsmc.base.dynamics import compiled_rk4
 from exo_afoftsmc.studies.monte_carlo.draw_runs import run_draws
 from exo_afoftsmc.studies.monte_carlo.stats import factor_table, status_counts, summarize, win_rates
 from exo_afoftsmc.studies.monte_carlo.study import Study, UsageError, draw_row
@@ -80,6 +81,7 @@ def local_executor(workers: int) -> Executor | None:
     """A pool of ``workers`` processes on this machine, or None (run in this process) for 1."""
     if workers <= 1:
         return None
+    compiled_rk4()      # loaded here once: forked workers inherit the batch plant's kernel
     return ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(),
                                initializer=_quiet_worker)
 

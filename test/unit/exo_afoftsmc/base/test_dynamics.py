@@ -253,7 +253,7 @@ def test_the_three_flavours_of_the_rk4_formula_agree():
                          rng.uniform(-3, 3, 6), rng.uniform(-3, 3, 6)])
     tau = rng.uniform(-50, 50, (6, 2))
     leg = LegDynamics.batch(params)
-    kernel = dynamics._rk4_rows()
+    kernel = dynamics.compiled_rk4()
     assert kernel is not None, "numba is an install requirement"
     compiled = leg.rk4_step(x, tau, 0.001, 10)
     arrays = np.column_stack(dynamics._RK4_ARRAYS(*leg._coefficients(), *x.T, *tau.T,
